@@ -1,0 +1,2 @@
+//! Run folders and the checkpoint store: atomic writes, retention, locks.
+#![deny(missing_docs)]

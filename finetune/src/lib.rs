@@ -1,0 +1,2 @@
+//! Fine-tuning recipes on top of the trainer.
+#![deny(missing_docs)]
