@@ -280,51 +280,9 @@ impl CheckpointStore {
         write_atomic(&p, format!("{}\n", step_dir_name(step)).as_bytes()).map_err(io_err(&p))
     }
 
-    /// Reads and verifies one checkpoint folder.
+    /// Reads and verifies one checkpoint folder (see [`verify_folder`]).
     pub fn verify(&self, dir: &Path) -> Result<LoadedCheckpoint, StoreError> {
-        let damaged = |reason: String| StoreError::Damaged {
-            path: dir.to_path_buf(),
-            reason,
-        };
-        let sp = dir.join("state.json");
-        let text = fs::read(&sp).map_err(|e| damaged(format!("cannot read state.json: {e}")))?;
-        let sf: StateFile = serde_json::from_slice(&text)
-            .map_err(|e| damaged(format!("state.json does not parse: {e}")))?;
-        if sf.format != FORMAT {
-            return Err(damaged(format!(
-                "state.json format is {:?}, expected {FORMAT:?}",
-                sf.format
-            )));
-        }
-        let mut files = BTreeMap::new();
-        for (name, entry) in &sf.files {
-            let p = dir.join(name);
-            let bytes = fs::read(&p).map_err(|e| damaged(format!("cannot read {name}: {e}")))?;
-            if bytes.len() as u64 != entry.bytes {
-                return Err(damaged(format!(
-                    "{name} has {} bytes, state.json says {}",
-                    bytes.len(),
-                    entry.bytes
-                )));
-            }
-            let sum = sha256_hex(&bytes);
-            if sum != entry.sha256 {
-                return Err(damaged(format!(
-                    "{name} sha256 {sum} does not match state.json's {}",
-                    entry.sha256
-                )));
-            }
-            files.insert(name.clone(), bytes);
-        }
-        Ok(LoadedCheckpoint {
-            info: CheckpointInfo {
-                step: sf.step,
-                path: dir.to_path_buf(),
-            },
-            files,
-            state: sf.state,
-            skipped: Vec::new(),
-        })
+        verify_folder(dir)
     }
 
     /// The newest valid checkpoint, or `None` when the run has none. Damaged newer ones are listed in
@@ -396,4 +354,52 @@ fn fault_point(files_written: usize) {
     {
         std::process::abort();
     }
+}
+
+/// Reads and verifies one checkpoint folder anywhere on disk: `state.json` parses and every file it lists has
+/// the recorded size and sha256.
+pub fn verify_folder(dir: &Path) -> Result<LoadedCheckpoint, StoreError> {
+    let damaged = |reason: String| StoreError::Damaged {
+        path: dir.to_path_buf(),
+        reason,
+    };
+    let sp = dir.join("state.json");
+    let text = fs::read(&sp).map_err(|e| damaged(format!("cannot read state.json: {e}")))?;
+    let sf: StateFile = serde_json::from_slice(&text)
+        .map_err(|e| damaged(format!("state.json does not parse: {e}")))?;
+    if sf.format != FORMAT {
+        return Err(damaged(format!(
+            "state.json format is {:?}, expected {FORMAT:?}",
+            sf.format
+        )));
+    }
+    let mut files = BTreeMap::new();
+    for (name, entry) in &sf.files {
+        let p = dir.join(name);
+        let bytes = fs::read(&p).map_err(|e| damaged(format!("cannot read {name}: {e}")))?;
+        if bytes.len() as u64 != entry.bytes {
+            return Err(damaged(format!(
+                "{name} has {} bytes, state.json says {}",
+                bytes.len(),
+                entry.bytes
+            )));
+        }
+        let sum = sha256_hex(&bytes);
+        if sum != entry.sha256 {
+            return Err(damaged(format!(
+                "{name} sha256 {sum} does not match state.json's {}",
+                entry.sha256
+            )));
+        }
+        files.insert(name.clone(), bytes);
+    }
+    Ok(LoadedCheckpoint {
+        info: CheckpointInfo {
+            step: sf.step,
+            path: dir.to_path_buf(),
+        },
+        files,
+        state: sf.state,
+        skipped: Vec::new(),
+    })
 }

@@ -1,0 +1,671 @@
+//! Front ends of the training side: `avdc-train`, `avdc-eval`, `avdc-sample`, `avdc-ablate` (and the shared
+//! argument pieces). Each `run_*` takes the argument list and returns the process exit code ([`crate::exit`]).
+
+use std::ffi::OsString;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, anyhow};
+use avdc_train::trainer::ablate::{AblateOptions, Ablation, ablate};
+use avdc_train::trainer::eval::{EvalOptions, evaluate};
+use avdc_train::trainer::load::WeightsChoice;
+use avdc_train::trainer::sample::{SampleOptions, sample};
+use avdc_train::trainer::{
+    ConfigSource, StopFlag, StopReason, TrainError, TrainOptions, parse_device, train,
+};
+
+use crate::exit;
+
+/// Exit-code paragraph of the training tools.
+pub const HELP: &str = "Exit codes: 0 done (also: stopped by --max-steps, --time-budget or SIGTERM/SIGINT after \
+writing a checkpoint, or the run was already finished); 1 error; 2 usage; 3 the run is locked by another process.";
+
+/// Parses `55m`, `1h30m`, `90s`, `2h`, or plain seconds.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    if let Ok(secs) = s.parse::<f64>() {
+        return (secs >= 0.0)
+            .then(|| Duration::from_secs_f64(secs))
+            .ok_or_else(|| format!("negative duration {s:?}"));
+    }
+    let mut total = 0f64;
+    let mut num = String::new();
+    for c in s.chars() {
+        if c.is_ascii_digit() || c == '.' {
+            num.push(c);
+            continue;
+        }
+        let v: f64 = num
+            .parse()
+            .map_err(|_| format!("bad duration {s:?} (examples: 55m, 1h30m, 90s)"))?;
+        num.clear();
+        total += v * match c {
+            'h' => 3600.0,
+            'm' => 60.0,
+            's' => 1.0,
+            _ => return Err(format!("bad duration unit {c:?} in {s:?} (use h, m, s)")),
+        };
+    }
+    if !num.is_empty() {
+        return Err(format!(
+            "bad duration {s:?}: number without unit at the end"
+        ));
+    }
+    Ok(Duration::from_secs_f64(total))
+}
+
+fn weights_arg(s: &str) -> Result<WeightsChoice, String> {
+    WeightsChoice::parse(s).ok_or_else(|| format!("--weights must be ema or online, not {s:?}"))
+}
+
+/// Options every training-side tool shares.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DeviceArg {
+    /// Backend: cpu (burn's flex CPU backend, default), vulkan, wgpu, cuda[:N] (GPU ones need the cargo feature).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+/// `avdc-train` arguments.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "avdc-train",
+    version,
+    about = "Train (or resume) an AVDC video diffusion run; `describe` prints a model, `import-avdc` converts an original checkpoint",
+    args_conflicts_with_subcommands = true,
+    after_help = HELP
+)]
+pub struct TrainArgs {
+    /// Subcommand (omit to train).
+    #[command(subcommand)]
+    pub command: Option<TrainSub>,
+    /// Run options.
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// The training options of `avdc-train`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Preset for a new run (configs/*.toml); ignored when the run exists (its saved config is used).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Run folder (config, checkpoints, metrics, samples).
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Config override, repeatable (`--set train.steps=1000`); on --resume only how-long/how-often/data-path
+    /// keys may change.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Continue the run from its newest valid checkpoint (starts it if the folder does not exist yet).
+    #[arg(long)]
+    pub resume: bool,
+    /// Stop this invocation at step N (checkpointed); the run's own target stays train.steps.
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Checkpoint and exit 0 before this much wall time (e.g. 55m for an hourly cron job).
+    #[arg(long, value_parser = parse_duration)]
+    pub time_budget: Option<Duration>,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+/// Subcommands of `avdc-train`.
+#[derive(Debug, clap::Subcommand)]
+pub enum TrainSub {
+    /// Print the module tree and parameter count of a config's model.
+    Describe {
+        /// Preset file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Config overrides.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Module depth to print.
+        #[arg(long, default_value_t = 3)]
+        depth: usize,
+        /// JSON output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Build a run folder from an original AVDC checkpoint (`model-N.pt`).
+    ImportAvdc {
+        /// The `.pt` file.
+        file: PathBuf,
+        /// Preset the checkpoint was trained with: metaworld, ithor, bridge, or a config file.
+        #[arg(long)]
+        preset: String,
+        /// New run folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Config overrides (e.g. data.path).
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+    },
+}
+
+fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
+}
+
+fn report(tool: &str, r: anyhow::Result<i32>) -> i32 {
+    match r {
+        Ok(code) => code,
+        Err(e) => {
+            let code = e
+                .downcast_ref::<TrainError>()
+                .map_or(exit::ERROR, TrainError::exit_code);
+            exit::print_error(tool, &e);
+            code
+        }
+    }
+}
+
+/// Resolves a preset name (`metaworld`) or path to a config file.
+pub fn preset_path(name: &str) -> PathBuf {
+    let p = PathBuf::from(name);
+    if p.exists() || name.contains('/') || name.ends_with(".toml") {
+        return p;
+    }
+    let local = PathBuf::from("configs").join(format!("{name}.toml"));
+    if local.exists() {
+        return local;
+    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("configs")
+        .join(format!("{name}.toml"))
+}
+
+/// Runs training with the given options, printing a one-line summary. Returns the exit code.
+pub fn run_training(
+    args: &RunArgs,
+    init_weights: Option<Vec<u8>>,
+    config: Option<ConfigSource>,
+) -> anyhow::Result<i32> {
+    let run = args
+        .run
+        .clone()
+        .ok_or_else(|| anyhow!("--run DIR is required"))?;
+    let device = parse_device(&args.device.device)?;
+    let config = config.or_else(|| args.config.clone().map(ConfigSource::Preset));
+    let outcome = train(&TrainOptions {
+        run: run.clone(),
+        config,
+        sets: args.sets.clone(),
+        resume: args.resume,
+        max_steps: args.max_steps,
+        time_budget: args.time_budget,
+        device,
+        init_weights,
+        command: command_line(),
+        stop: StopFlag::install(),
+    })?;
+    let why = match outcome.reason {
+        StopReason::Finished if outcome.step == outcome.started_at => {
+            "the run was already finished"
+        }
+        StopReason::Finished => "finished",
+        StopReason::MaxSteps => "stopped at --max-steps",
+        StopReason::TimeBudget => "stopped before the time budget ran out",
+        StopReason::Signal => "stopped by a signal",
+    };
+    println!(
+        "{}: step {} ({why}); checkpoint {}; loss {}",
+        run.display(),
+        outcome.step,
+        outcome
+            .checkpoint
+            .as_ref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_else(|| "none".into()),
+        outcome
+            .last_loss
+            .map(|l| format!("{l:.5}"))
+            .unwrap_or_else(|| "-".into())
+    );
+    Ok(exit::OK)
+}
+
+/// `avdc-train`.
+pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
+    let a: TrainArgs = match exit::parse(args) {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    report(
+        "avdc-train",
+        (|| match &a.command {
+            None => run_training(&a.run, None, None),
+            Some(TrainSub::Describe {
+                config,
+                sets,
+                depth,
+                json,
+            }) => {
+                let cfg = avdc_train::trainer::RunConfig::load(config, sets)?;
+                let d = avdc_train::model::describe(&cfg.model, &parse_device("cpu")?)?;
+                if *json {
+                    println!("{}", serde_json::to_string_pretty(&d)?);
+                } else {
+                    print!("{}", d.to_text(*depth));
+                }
+                Ok(exit::OK)
+            }
+            Some(TrainSub::ImportAvdc {
+                file,
+                preset,
+                out,
+                sets,
+            }) => {
+                let cfg = avdc_train::trainer::RunConfig::load(&preset_path(preset), sets)?;
+                let r = avdc_train::trainer::import::import_avdc(file, cfg, out)
+                    .with_context(|| format!("importing {}", file.display()))?;
+                println!(
+                    "{}: imported step {} ({} tensors, EMA + online + Adam) into {}",
+                    file.display(),
+                    r.step,
+                    r.tensors,
+                    r.checkpoint.display()
+                );
+                Ok(exit::OK)
+            }
+        })(),
+    )
+}
+
+/// `avdc-eval` arguments.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "avdc-eval",
+    version,
+    about = "Last-frame MSE (paper appendix E) of a run or checkpoint on a dataset's held-out clips",
+    after_help = HELP
+)]
+pub struct EvalArgs {
+    /// Run folder (its newest valid checkpoint).
+    #[arg(long, conflicts_with = "checkpoint")]
+    pub run: Option<PathBuf>,
+    /// Checkpoint folder (RUN/checkpoints/<step>).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Dataset folder (the run's training dataset → its held-out split; another dataset → all of it).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Videos to generate.
+    #[arg(long, default_value_t = 32)]
+    pub samples: usize,
+    /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps.
+    #[arg(long)]
+    pub sampling: Option<String>,
+    /// Classifier-free guidance weight (float). Default: the run's sample.guidance.
+    #[arg(long)]
+    pub guidance: Option<f64>,
+    /// `ema` (default) or `online`.
+    #[arg(long, default_value = "ema", value_parser = weights_arg)]
+    pub weights: WeightsChoice,
+    /// Seed of the clip draws and the noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Videos per batch.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// JSON output.
+    #[arg(long)]
+    pub json: bool,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+fn parse_sampling(s: &str) -> anyhow::Result<usize> {
+    if s == "ddpm" {
+        return Ok(100);
+    }
+    s.strip_prefix("ddim:")
+        .and_then(|k| k.parse().ok())
+        .filter(|&k: &usize| k >= 1)
+        .ok_or_else(|| anyhow!("--sampling must be ddim:K (K >= 1) or ddpm, not {s:?}"))
+}
+
+/// `avdc-eval`.
+pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
+    let a: EvalArgs = match exit::parse(args) {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    report(
+        "avdc-eval",
+        (|| {
+            let checkpoint = a
+                .run
+                .clone()
+                .or_else(|| a.checkpoint.clone())
+                .ok_or_else(|| anyhow!("give --run DIR or --checkpoint DIR"))?;
+            let steps = a.sampling.as_deref().map(parse_sampling).transpose()?;
+            let r = evaluate(&EvalOptions {
+                checkpoint,
+                data: a.data.clone(),
+                samples: a.samples,
+                steps,
+                guidance: a.guidance,
+                weights: a.weights,
+                seed: a.seed,
+                batch: a.batch,
+                device: parse_device(&a.device.device)?,
+            })?;
+            if a.json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                println!(
+                    "last-frame MSE {:.5} ± {:.5} (n = {}, step {}, {} weights, {} sampling steps, guidance {})",
+                    r.mse_mean,
+                    r.mse_stderr,
+                    r.n,
+                    r.step,
+                    if a.weights == WeightsChoice::Ema {
+                        "EMA"
+                    } else {
+                        "online"
+                    },
+                    r.sampling_steps,
+                    r.guidance
+                );
+                println!("clips: {}", r.split);
+                println!("text encoder: {}", r.text_encoder);
+                for (task, m) in &r.per_task {
+                    println!("  {task:<28} {:.5} ± {:.5} (n = {})", m.mean, m.stderr, m.n);
+                }
+            }
+            Ok(exit::OK)
+        })(),
+    )
+}
+
+/// `avdc-sample` arguments.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "avdc-sample",
+    version,
+    about = "Generate one video from a first frame and a task text (GIF + PNG strip)",
+    after_help = HELP
+)]
+pub struct SampleArgs {
+    /// Run folder (newest checkpoint) or checkpoint folder.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// First frame (PNG/JPEG, any size; preprocessed like the run's training frames).
+    #[arg(long)]
+    pub image: PathBuf,
+    /// Task text, e.g. "door open".
+    #[arg(long)]
+    pub text: String,
+    /// Output GIF; a PNG strip is written beside it.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Sampling steps (DDIM below 100, DDPM at 100). Default: the run's sample.steps.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Guidance weight (float). Default: the run's sample.guidance.
+    #[arg(long)]
+    pub guidance: Option<f64>,
+    /// `ema` (default) or `online`.
+    #[arg(long, default_value = "ema", value_parser = weights_arg)]
+    pub weights: WeightsChoice,
+    /// Noise seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+/// `avdc-sample`.
+pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
+    let a: SampleArgs = match exit::parse(args) {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    report(
+        "avdc-sample",
+        (|| {
+            let f = sample(&SampleOptions {
+                checkpoint: a.run.clone(),
+                image: a.image.clone(),
+                text: a.text.clone(),
+                out: a.out.clone(),
+                steps: a.steps,
+                guidance: a.guidance,
+                weights: a.weights,
+                seed: a.seed,
+                device: parse_device(&a.device.device)?,
+            })?;
+            println!(
+                "wrote {} and {} ({} generated frames; text encoder: {})",
+                f.gif.display(),
+                f.png.display(),
+                f.frames,
+                f.text_encoder
+            );
+            Ok(exit::OK)
+        })(),
+    )
+}
+
+/// `avdc-ablate` arguments.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "avdc-ablate",
+    version,
+    about = "Run an appendix-E ablation (first-frame conditioning or text encoder): two arms, evaluated as they train",
+    after_help = HELP
+)]
+pub struct AblateArgs {
+    /// `first-frame` (cat_c vs cat_t) or `text-encoder` (clip vs t5).
+    pub ablation: String,
+    /// Preset both arms start from.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Training dataset (its held-out split is evaluated).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Output folder (one run folder per arm, results.csv, plot.png, plot.svg).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Steps per arm (default: the preset's train.steps).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Evaluate every K steps.
+    #[arg(long, default_value_t = 100)]
+    pub eval_every: u64,
+    /// Videos generated per evaluation.
+    #[arg(long, default_value_t = 16)]
+    pub eval_samples: usize,
+    /// Sampling steps of the evaluations (default: the preset's sample.steps).
+    #[arg(long)]
+    pub eval_sampling_steps: Option<usize>,
+    /// Override for both arms, repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Override for one arm, repeatable: `ARM:KEY=VALUE` (e.g. `t5:text.weights=weights/t5-base/model.safetensors`).
+    #[arg(long = "arm-set", value_name = "ARM:KEY=VALUE")]
+    pub arm_sets: Vec<String>,
+    /// Stop (checkpointed) before this much wall time; the next invocation continues.
+    #[arg(long, value_parser = parse_duration)]
+    pub time_budget: Option<Duration>,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+/// `avdc-ablate`.
+pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
+    let a: AblateArgs = match exit::parse(args) {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    let ablation = match a.ablation.as_str() {
+        "first-frame" => Ablation::FirstFrame,
+        "text-encoder" => Ablation::TextEncoder,
+        other => {
+            eprintln!(
+                "avdc-ablate: unknown ablation {other:?} (expected first-frame or text-encoder)"
+            );
+            return exit::USAGE;
+        }
+    };
+    let mut arm_sets = Vec::new();
+    for s in &a.arm_sets {
+        match s.split_once(':') {
+            Some((arm, set)) => arm_sets.push((arm.to_string(), set.to_string())),
+            None => {
+                eprintln!("avdc-ablate: --arm-set {s:?} must be ARM:KEY=VALUE");
+                return exit::USAGE;
+            }
+        }
+    }
+    report(
+        "avdc-ablate",
+        (|| {
+            let s = ablate(&AblateOptions {
+                ablation,
+                config: a.config.clone(),
+                data: a.data.clone(),
+                out: a.out.clone(),
+                steps: a.steps,
+                eval_every: a.eval_every,
+                eval_samples: a.eval_samples,
+                eval_sampling_steps: a.eval_sampling_steps,
+                sets: a.sets.clone(),
+                arm_sets: arm_sets.clone(),
+                time_budget: a.time_budget,
+                device: parse_device(&a.device.device)?,
+                stop: StopFlag::install(),
+                command: command_line(),
+            })?;
+            println!("arm      step  mse_mean   mse_stderr  n");
+            for (arm, p) in &s.rows {
+                println!(
+                    "{arm:<8} {:>5}  {:.6}  {:.6}    {}",
+                    p.step, p.mse_mean, p.mse_stderr, p.n
+                );
+            }
+            println!(
+                "{}: {}, {}, {}",
+                if s.finished {
+                    "finished"
+                } else {
+                    "stopped early (run again to continue)"
+                },
+                s.results_csv.display(),
+                s.plot_png.display(),
+                s.plot_svg.display()
+            );
+            Ok(exit::OK)
+        })(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations() {
+        assert_eq!(parse_duration("55m").unwrap(), Duration::from_secs(3300));
+        assert_eq!(parse_duration("1h30m").unwrap(), Duration::from_secs(5400));
+        assert_eq!(parse_duration("90").unwrap(), Duration::from_secs(90));
+        assert!(parse_duration("5x").is_err());
+        assert!(parse_duration("5m3").is_err());
+    }
+}
+
+/// `avdc-finetune` arguments.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "avdc-finetune",
+    version,
+    about = "Fine-tune from another run's checkpoint (the paper's Bridge -> human videos recipe: --config configs/human-finetune.toml)",
+    after_help = HELP
+)]
+pub struct FinetuneArgs {
+    /// Source run folder (newest valid checkpoint) or checkpoint folder.
+    #[arg(long)]
+    pub from: PathBuf,
+    /// Source weights: `ema` (default) or `online`.
+    #[arg(long, default_value = "ema", value_parser = weights_arg)]
+    pub weights: WeightsChoice,
+    /// Fine-tuning dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// New run folder (resumed if it exists).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Preset of the new run (its model section must equal the source's). Default: the source's config.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// train.steps of the new run.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Learning rate of the new run.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    /// Config override, repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Stop this invocation at step N.
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Checkpoint and exit 0 before this much wall time.
+    #[arg(long, value_parser = parse_duration)]
+    pub time_budget: Option<Duration>,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceArg,
+}
+
+/// `avdc-finetune`.
+pub fn run_finetune(args: impl IntoIterator<Item = OsString>) -> i32 {
+    let a: FinetuneArgs = match exit::parse(args) {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    report(
+        "avdc-finetune",
+        (|| {
+            let device = parse_device(&a.device.device)?;
+            let outcome = avdc_finetune::finetune(avdc_finetune::FinetuneOptions {
+                from: a.from.clone(),
+                weights: a.weights,
+                data: a.data.clone(),
+                config: a.config.clone(),
+                steps: a.steps,
+                lr: a.lr,
+                train: TrainOptions {
+                    run: a.run.clone(),
+                    config: None,
+                    sets: a.sets.clone(),
+                    resume: true,
+                    max_steps: a.max_steps,
+                    time_budget: a.time_budget,
+                    device,
+                    init_weights: None,
+                    command: command_line(),
+                    stop: StopFlag::install(),
+                },
+            })
+            .map_err(|e| match e {
+                avdc_finetune::FinetuneError::Train(t) => anyhow::Error::new(t),
+                other => anyhow::Error::new(other),
+            })?;
+            println!(
+                "{}: step {} ({:?}) from {}",
+                a.run.display(),
+                outcome.step,
+                outcome.reason,
+                a.from.display()
+            );
+            Ok(exit::OK)
+        })(),
+    )
+}

@@ -1,0 +1,298 @@
+//! `avdc-ablate`: the paper's appendix-E ablations as one resumable command each.
+//!
+//! `first-frame` trains the `cat_c` arm (the original's channel concat) and the `cat_t` arm (first frame on the
+//! time axis); `text-encoder` trains the `clip` and `t5` arms. Both arms share the preset, the seed (so the same
+//! initial draws and data order), the data and the step budget. Each arm is an ordinary run folder `OUT/<arm>`
+//! (usable with `avdc-eval --run`); every `eval_every` steps the arm is evaluated with [`super::eval`] (last-frame
+//! MSE, same clips and noise for both arms) and the result appended to `OUT/<arm>/evals.json`. `OUT/results.csv`
+//! (`arm,step,mse_mean,mse_stderr,n`) and `OUT/plot.png` / `OUT/plot.svg` (MSE vs step with standard-error bars,
+//! one line per arm, like Figure 12) are redrawn from those files at the end of every invocation. A time budget
+//! or a signal stops at a step boundary; the next invocation picks up where it stopped; re-running a finished
+//! ablation only redraws the outputs.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use burn::tensor::Device;
+use serde::{Deserialize, Serialize};
+
+use super::TrainError;
+use super::eval::{EvalOptions, evaluate};
+use super::load::WeightsChoice;
+use super::run::{StopReason, TrainOptions, train};
+use super::signals::StopFlag;
+use crate::report::{Plot, Series};
+
+/// Which ablation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ablation {
+    /// `cat_c` vs `cat_t`.
+    FirstFrame,
+    /// `clip` vs `t5`.
+    TextEncoder,
+}
+
+impl Ablation {
+    /// The arms and the `--set` overrides that define them.
+    pub fn arms(self) -> Vec<(&'static str, Vec<String>)> {
+        match self {
+            Ablation::FirstFrame => vec![
+                ("cat_c", vec!["model.conditioning=cat_c".into()]),
+                ("cat_t", vec!["model.conditioning=cat_t".into()]),
+            ],
+            Ablation::TextEncoder => vec![
+                ("clip", vec!["text.encoder=clip".into()]),
+                (
+                    "t5",
+                    vec![
+                        "text.encoder=t5".into(),
+                        "model.task_token_channels=768".into(),
+                    ],
+                ),
+            ],
+        }
+    }
+}
+
+/// How to run an ablation.
+#[derive(Debug, Clone)]
+pub struct AblateOptions {
+    /// Which ablation.
+    pub ablation: Ablation,
+    /// The preset both arms start from.
+    pub config: PathBuf,
+    /// The dataset (training; its held-out split is evaluated).
+    pub data: PathBuf,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Steps per arm (default: the preset's `train.steps`).
+    pub steps: Option<u64>,
+    /// Evaluate every this many steps.
+    pub eval_every: u64,
+    /// Generated videos per evaluation.
+    pub eval_samples: usize,
+    /// Sampling steps of the evaluation (default: the preset's `sample.steps`).
+    pub eval_sampling_steps: Option<usize>,
+    /// Overrides for both arms.
+    pub sets: Vec<String>,
+    /// Extra overrides per arm (`arm` → sets), e.g. the T5 arm's weight paths.
+    pub arm_sets: Vec<(String, String)>,
+    /// Stop (at a step boundary, after a checkpoint) before this much wall time.
+    pub time_budget: Option<Duration>,
+    /// The device.
+    pub device: Device,
+    /// SIGTERM/SIGINT flag.
+    pub stop: StopFlag,
+    /// Command line (for the locks).
+    pub command: String,
+}
+
+/// One evaluation of one arm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Training step of the evaluated checkpoint.
+    pub step: u64,
+    /// Mean last-frame MSE.
+    pub mse_mean: f64,
+    /// Standard error.
+    pub mse_stderr: f64,
+    /// Videos generated.
+    pub n: usize,
+}
+
+/// What an invocation did.
+#[derive(Debug, Clone)]
+pub struct AblateSummary {
+    /// `(arm, point)` for every evaluation so far, arms in order.
+    pub rows: Vec<(String, EvalPoint)>,
+    /// Whether every arm reached its last step and was evaluated there.
+    pub finished: bool,
+    /// `OUT/results.csv`.
+    pub results_csv: PathBuf,
+    /// `OUT/plot.png`.
+    pub plot_png: PathBuf,
+    /// `OUT/plot.svg`.
+    pub plot_svg: PathBuf,
+}
+
+fn read_points(path: &Path) -> Result<Vec<EvalPoint>, TrainError> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| TrainError::BadState {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    avdc_checkpoints::atomic::write_atomic(path, bytes).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn latest_step(run: &Path) -> Result<u64, TrainError> {
+    if !run.join("checkpoints").exists() {
+        return Ok(0);
+    }
+    let store = avdc_checkpoints::CheckpointStore::open(run)?;
+    Ok(store.load_latest()?.map_or(0, |c| c.info.step))
+}
+
+/// Runs (or continues) the ablation.
+pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
+    let t0 = Instant::now();
+    std::fs::create_dir_all(&opts.out).map_err(|source| TrainError::Io {
+        path: opts.out.clone(),
+        source,
+    })?;
+    let preset = super::RunConfig::load(&opts.config, &opts.sets)?;
+    let total = opts.steps.unwrap_or(preset.train.steps);
+    let every = opts.eval_every.max(1);
+    let arms = opts.ablation.arms();
+    let mut finished = true;
+    'arms: for (arm, arm_sets) in &arms {
+        let run = opts.out.join(arm);
+        let evals_path = run.join("evals.json");
+        let mut sets = opts.sets.clone();
+        sets.extend(arm_sets.iter().cloned());
+        sets.extend(
+            opts.arm_sets
+                .iter()
+                .filter(|(a, _)| a == arm)
+                .map(|(_, s)| s.clone()),
+        );
+        sets.push(format!("data.path={}", opts.data.display()));
+        sets.push(format!("train.steps={total}"));
+        loop {
+            let step = latest_step(&run)?;
+            let mut points = read_points(&evals_path)?;
+            if step > 0
+                && (step % every == 0 || step == total)
+                && !points.iter().any(|p| p.step == step)
+            {
+                let r = evaluate(&EvalOptions {
+                    checkpoint: run.clone(),
+                    data: opts.data.clone(),
+                    samples: opts.eval_samples,
+                    steps: opts.eval_sampling_steps,
+                    guidance: None,
+                    weights: WeightsChoice::Ema,
+                    seed: 1234,
+                    batch: 8,
+                    device: opts.device.clone(),
+                })?;
+                points.push(EvalPoint {
+                    step,
+                    mse_mean: r.mse_mean,
+                    mse_stderr: r.mse_stderr,
+                    n: r.n,
+                });
+                points.sort_by_key(|p| p.step);
+                let text = serde_json::to_string_pretty(&points).unwrap_or_default();
+                write_file(&evals_path, text.as_bytes())?;
+            }
+            if step >= total {
+                break;
+            }
+            if opts.stop.is_set() {
+                finished = false;
+                break 'arms;
+            }
+            let next = ((step / every + 1) * every).min(total);
+            let budget = match opts.time_budget {
+                Some(b) => match b.checked_sub(t0.elapsed()) {
+                    Some(left) if left > Duration::from_secs(1) => Some(left),
+                    _ => {
+                        finished = false;
+                        break 'arms;
+                    }
+                },
+                None => None,
+            };
+            let outcome = train(&TrainOptions {
+                run: run.clone(),
+                config: Some(super::run::ConfigSource::Preset(opts.config.clone())),
+                sets: sets.clone(),
+                resume: true,
+                max_steps: Some(next),
+                time_budget: budget,
+                device: opts.device.clone(),
+                init_weights: None,
+                command: opts.command.clone(),
+                stop: opts.stop.clone(),
+            })?;
+            if matches!(outcome.reason, StopReason::TimeBudget | StopReason::Signal) {
+                finished = false;
+                break 'arms;
+            }
+        }
+    }
+    write_outputs(
+        opts,
+        &arms.iter().map(|(a, _)| *a).collect::<Vec<_>>(),
+        finished,
+    )
+}
+
+fn write_outputs(
+    opts: &AblateOptions,
+    arms: &[&str],
+    finished: bool,
+) -> Result<AblateSummary, TrainError> {
+    let mut rows = Vec::new();
+    let mut csv = String::from("arm,step,mse_mean,mse_stderr,n\n");
+    let mut series = Vec::new();
+    for arm in arms {
+        let points = read_points(&opts.out.join(arm).join("evals.json"))?;
+        for p in &points {
+            csv.push_str(&format!(
+                "{arm},{},{:.6e},{:.6e},{}\n",
+                p.step, p.mse_mean, p.mse_stderr, p.n
+            ));
+            rows.push((arm.to_string(), *p));
+        }
+        series.push(Series {
+            label: arm.to_string(),
+            points: points
+                .iter()
+                .map(|p| (p.step as f64, p.mse_mean, p.mse_stderr))
+                .collect(),
+        });
+    }
+    let results_csv = opts.out.join("results.csv");
+    write_file(&results_csv, csv.as_bytes())?;
+    let plot = Plot {
+        title: match opts.ablation {
+            Ablation::FirstFrame => "First-frame conditioning: last-frame MSE".into(),
+            Ablation::TextEncoder => "Text encoder: last-frame MSE".into(),
+        },
+        x_label: "training step".into(),
+        y_label: "last-frame MSE".into(),
+        series,
+        log_y: false,
+    };
+    let plot_svg = opts.out.join("plot.svg");
+    write_file(&plot_svg, plot.to_svg().as_bytes())?;
+    let plot_png = opts.out.join("plot.png");
+    let mut png = Vec::new();
+    plot.to_png()
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .map_err(|e| TrainError::Io {
+            path: plot_png.clone(),
+            source: std::io::Error::other(e),
+        })?;
+    write_file(&plot_png, &png)?;
+    Ok(AblateSummary {
+        rows,
+        finished,
+        results_csv,
+        plot_png,
+        plot_svg,
+    })
+}

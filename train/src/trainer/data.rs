@@ -1,0 +1,90 @@
+//! The run's data: the training loader (held-out videos excluded) and the fixed evaluation clips.
+//!
+//! Held-out split: with `data.holdout_every = k > 0`, video `i` (in the dataset's global order, which is the
+//! sorted order ingest writes) is held out when `i % k == k − 1`. The split depends only on the dataset and `k`,
+//! so every tool (trainer milestones, `avdc-eval`, `avdc-ablate`) sees the same one.
+
+use std::sync::Arc;
+
+use avdc_datasets::Dataset;
+use avdc_datasets::loader::{Batch, BatchBuilder, Cursor, Loader, LoaderConfig, LoaderError};
+
+use super::config::RunConfig;
+
+/// Indices of the held-out videos of a dataset of `n` videos.
+pub fn holdout_videos(n: usize, every: usize) -> Vec<usize> {
+    if every == 0 {
+        return Vec::new();
+    }
+    (0..n).filter(|i| i % every == every - 1).collect()
+}
+
+/// Indices of the training videos.
+pub fn train_videos(n: usize, every: usize) -> Vec<usize> {
+    if every == 0 {
+        return (0..n).collect();
+    }
+    (0..n).filter(|i| i % every != every - 1).collect()
+}
+
+/// The loader config of a run (`train.batch_size`, `train.seed`, the data section).
+pub fn loader_config(cfg: &RunConfig) -> LoaderConfig {
+    let mut l = LoaderConfig::new(cfg.data.sampler, cfg.data.preprocess, cfg.train.batch_size);
+    l.seed = cfg.train.seed;
+    l.threads = cfg.data.threads.max(1);
+    l.prefetch = cfg.data.prefetch.max(1);
+    l
+}
+
+/// The training loader from `cursor`, over the training videos only.
+pub fn train_loader(
+    dataset: Arc<Dataset>,
+    cfg: &RunConfig,
+    cursor: Cursor,
+) -> Result<Loader, LoaderError> {
+    let mut l = loader_config(cfg);
+    l.videos = Some(train_videos(dataset.len(), cfg.data.holdout_every));
+    Loader::new(dataset, &l, cursor)
+}
+
+/// Evaluation clips of `videos`, in batches of at most `batch`, until `n` samples: epoch after epoch in a fixed
+/// order (no shuffle). With `random_draws` the sampler's start frame and the crop are drawn from
+/// `(seed, epoch, item)` (so repeated passes give new clips, reproducibly); without, every clip starts at frame 0
+/// with the centred crop (milestone strips).
+pub fn eval_batches(
+    dataset: Arc<Dataset>,
+    cfg: &RunConfig,
+    videos: Vec<usize>,
+    n: usize,
+    batch: usize,
+    random_draws: bool,
+    seed: u64,
+) -> Result<Vec<Batch>, LoaderError> {
+    if videos.is_empty() || n == 0 {
+        return Ok(Vec::new());
+    }
+    let mut l = loader_config(cfg);
+    l.videos = Some(videos);
+    l.shuffle = false;
+    l.random_draws = random_draws;
+    l.seed = seed;
+    l.batch_size = batch.max(1);
+    l.threads = cfg.data.threads.max(1);
+    let mut b = BatchBuilder::new(dataset, &l)?;
+    let mut out: Vec<Batch> = Vec::new();
+    let mut cursor = Cursor::default();
+    let mut have = 0;
+    while have < n {
+        let Some(mut next) = b.batch(cursor)? else {
+            break;
+        };
+        cursor = next.next;
+        let keep = (n - have).min(next.len());
+        if keep < next.len() {
+            next = next.truncate(keep);
+        }
+        have += next.len();
+        out.push(next);
+    }
+    Ok(out)
+}

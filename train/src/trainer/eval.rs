@@ -1,0 +1,224 @@
+//! `avdc-eval`: the paper's appendix-E metric — mean squared error between the ground-truth last frame and the
+//! synthesized last frame, in [0, 1] pixel units, over N generated videos, with its standard error and per-task
+//! means (the original code has no metric at all, spec §7).
+//!
+//! Clips: N clips of the held-out videos (see [`super::data`]): when `--data` is the run's training dataset its
+//! held-out split is used (all videos, with a note in the report, when the run holds none out); any other dataset
+//! is used whole. Clips are drawn epoch after epoch over those videos in a fixed order, each with a start frame
+//! and crop drawn from `(seed, epoch, item)`, and each video is generated with noise from `seed + batch index`:
+//! the same command gives the same numbers.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use avdc_datasets::Dataset;
+use burn::tensor::Device;
+use serde::Serialize;
+
+use super::TrainError;
+use super::data::{eval_batches, holdout_videos};
+use super::generate::{generate, last_frame_mse};
+use super::load::{WeightsChoice, open_checkpoint};
+use super::progress::Progress;
+use super::text::build_embedder;
+use crate::diffusion::GaussianDiffusion;
+
+/// How to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// A run folder or a checkpoint folder.
+    pub checkpoint: PathBuf,
+    /// The dataset to evaluate on.
+    pub data: PathBuf,
+    /// Number of generated videos.
+    pub samples: usize,
+    /// Sampling steps (`ddim:K` → K; `ddpm` → the diffusion's T).
+    pub steps: Option<usize>,
+    /// Guidance weight (default: the run's `sample.guidance`).
+    pub guidance: Option<f64>,
+    /// EMA or online weights.
+    pub weights: WeightsChoice,
+    /// Seed of the clip draws and the noise.
+    pub seed: u64,
+    /// Videos generated per batch.
+    pub batch: usize,
+    /// The device.
+    pub device: Device,
+}
+
+/// Mean, standard error and count.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct MeanErr {
+    /// Mean.
+    pub mean: f64,
+    /// Standard error of the mean (sample std / √n; 0 when n < 2).
+    pub stderr: f64,
+    /// Count.
+    pub n: usize,
+}
+
+impl MeanErr {
+    /// Of a list of values.
+    pub fn of(v: &[f64]) -> MeanErr {
+        let n = v.len();
+        if n == 0 {
+            return MeanErr {
+                mean: f64::NAN,
+                stderr: f64::NAN,
+                n,
+            };
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let stderr = if n > 1 {
+            let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+            (var / n as f64).sqrt()
+        } else {
+            0.0
+        };
+        MeanErr { mean, stderr, n }
+    }
+}
+
+/// What `avdc-eval --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// Mean last-frame MSE.
+    pub mse_mean: f64,
+    /// Its standard error.
+    pub mse_stderr: f64,
+    /// Generated videos.
+    pub n: usize,
+    /// Per-task means.
+    pub per_task: BTreeMap<String, MeanErr>,
+    /// Checkpoint step.
+    pub step: u64,
+    /// The checkpoint folder.
+    pub checkpoint: PathBuf,
+    /// `ema` or `online`.
+    pub weights: WeightsChoice,
+    /// Sampling steps used.
+    pub sampling_steps: usize,
+    /// Guidance weight used.
+    pub guidance: f64,
+    /// Which videos were evaluated, in words.
+    pub split: String,
+    /// Text encoder identity.
+    pub text_encoder: String,
+}
+
+fn same_dir(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(x), Ok(y)) => x == y,
+        _ => a == b,
+    }
+}
+
+/// Runs the evaluation.
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, TrainError> {
+    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
+    let cfg = &loaded.config;
+    let dataset = Arc::new(
+        Dataset::open(&opts.data).map_err(|source| TrainError::Data {
+            path: opts.data.clone(),
+            source: Box::new(source),
+        })?,
+    );
+    let n_videos = dataset.len();
+    let (videos, split) = if same_dir(&opts.data, &cfg.data.path) {
+        let h = holdout_videos(n_videos, cfg.data.holdout_every);
+        if h.is_empty() {
+            (
+                (0..n_videos).collect::<Vec<_>>(),
+                "all videos of the training dataset (the run holds none out: this measures fit, not generalisation)".to_string(),
+            )
+        } else {
+            let n = h.len();
+            (
+                h,
+                format!(
+                    "held-out split of the training dataset: every {}-th video ({n} of {n_videos})",
+                    cfg.data.holdout_every
+                ),
+            )
+        }
+    } else {
+        (
+            (0..n_videos).collect(),
+            format!("all {n_videos} videos of {}", opts.data.display()),
+        )
+    };
+    let mut eval_cfg = cfg.clone();
+    eval_cfg.data.path = opts.data.clone();
+    let batches = eval_batches(
+        Arc::clone(&dataset),
+        &eval_cfg,
+        videos,
+        opts.samples,
+        opts.batch.max(1),
+        true,
+        opts.seed,
+    )?;
+    let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
+    let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.device)?;
+    let steps = opts.steps.unwrap_or(cfg.sample.steps);
+    let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
+    let frames = cfg.model.sample_per_seq - 1;
+    let progress = Progress::new("eval", 0, opts.samples as u64, 1);
+    let mut all = Vec::new();
+    let mut per_task: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for (i, b) in batches.iter().enumerate() {
+        let pred = generate(
+            &loaded.model,
+            &diffusion,
+            &mut embedder,
+            &b.x_cond,
+            b.x_cond_shape,
+            &b.tasks,
+            frames,
+            steps,
+            guidance,
+            opts.seed.wrapping_add(i as u64),
+            &opts.device,
+        )?;
+        let mse = last_frame_mse(&pred, &b.x, b.x_shape);
+        for (task, m) in b.tasks.iter().zip(&mse) {
+            per_task.entry(task.clone()).or_default().push(*m);
+        }
+        all.extend(mse);
+        progress.update(all.len() as u64, "");
+    }
+    progress.finish();
+    let total = MeanErr::of(&all);
+    Ok(EvalReport {
+        mse_mean: total.mean,
+        mse_stderr: total.stderr,
+        n: total.n,
+        per_task: per_task
+            .iter()
+            .map(|(k, v)| (k.clone(), MeanErr::of(v)))
+            .collect(),
+        step: loaded.state.step,
+        checkpoint: loaded.checkpoint,
+        weights: opts.weights,
+        sampling_steps: steps,
+        guidance,
+        split,
+        text_encoder: loaded.state.text_encoder,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mean_and_standard_error() {
+        // values 1, 2, 3: mean 2, sample std 1, stderr 1/sqrt(3).
+        let m = MeanErr::of(&[1.0, 2.0, 3.0]);
+        assert_eq!(m.mean, 2.0);
+        assert!((m.stderr - 1.0 / 3f64.sqrt()).abs() < 1e-12);
+        assert_eq!(MeanErr::of(&[5.0]).stderr, 0.0);
+        assert!(MeanErr::of(&[]).mean.is_nan());
+    }
+}

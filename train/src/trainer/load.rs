@@ -1,0 +1,110 @@
+//! Opening a trained model for evaluation and sampling: from a run folder (its newest valid checkpoint) or a
+//! checkpoint folder; EMA weights (what the original samples with) or the online weights.
+
+use std::path::{Path, PathBuf};
+
+use avdc_checkpoints::CheckpointStore;
+use burn::tensor::Device;
+
+use super::TrainError;
+use super::config::RunConfig;
+use super::state::{self, EMA_FILE, MODEL_FILE, TrainState};
+use crate::model::AvdcUnet;
+
+/// Which weights of a checkpoint to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightsChoice {
+    /// The EMA weights (`ema.ema_model`, the original's inference weights; default).
+    Ema,
+    /// The online weights.
+    Online,
+}
+
+impl WeightsChoice {
+    /// Parses `ema` / `online`.
+    pub fn parse(s: &str) -> Option<WeightsChoice> {
+        match s {
+            "ema" => Some(WeightsChoice::Ema),
+            "online" => Some(WeightsChoice::Online),
+            _ => None,
+        }
+    }
+
+    /// The checkpoint file holding these weights.
+    pub fn file(self) -> &'static str {
+        match self {
+            WeightsChoice::Ema => EMA_FILE,
+            WeightsChoice::Online => MODEL_FILE,
+        }
+    }
+}
+
+/// A model loaded from a checkpoint, with the config it was trained with.
+#[derive(Debug)]
+pub struct LoadedModel {
+    /// The network (no autodiff).
+    pub model: AvdcUnet,
+    /// The checkpoint's config.
+    pub config: RunConfig,
+    /// The checkpoint's trainer state.
+    pub state: TrainState,
+    /// The checkpoint folder.
+    pub checkpoint: PathBuf,
+    /// The weight file's bytes (for provenance hashes).
+    pub weights_bytes: Vec<u8>,
+}
+
+/// Opens `path`: a run folder (newest valid checkpoint) or a checkpoint folder (has `state.json`).
+pub fn open_checkpoint(
+    path: &Path,
+    weights: WeightsChoice,
+    device: &Device,
+) -> Result<LoadedModel, TrainError> {
+    let ck = if path.join("state.json").is_file() {
+        avdc_checkpoints::store::verify_folder(path)?
+    } else {
+        let store = CheckpointStore::open(path)?;
+        store.load_latest()?.ok_or_else(|| TrainError::BadState {
+            path: path.to_path_buf(),
+            reason: "this run has no checkpoint yet".into(),
+        })?
+    };
+    let bad = |reason: String| TrainError::BadState {
+        path: ck.info.path.clone(),
+        reason,
+    };
+    let cfg_text = ck
+        .files
+        .get("config.toml")
+        .ok_or_else(|| bad("config.toml is missing".into()))?;
+    let table: toml::Table = std::str::from_utf8(cfg_text)
+        .map_err(|e| bad(format!("config.toml: {e}")))?
+        .parse()
+        .map_err(|e| bad(format!("config.toml: {e}")))?;
+    let config: RunConfig = avdc_checkpoints::config::from_table(
+        table,
+        &ck.info.path.join("config.toml").display().to_string(),
+    )
+    .map_err(|e| bad(e.to_string()))?;
+    let state: TrainState =
+        serde_json::from_value(ck.state.clone()).map_err(|e| bad(format!("state: {e}")))?;
+    let bytes = ck
+        .files
+        .get(weights.file())
+        .ok_or_else(|| bad(format!("{} is missing", weights.file())))?
+        .clone();
+    let model = AvdcUnet::new(&config.model, device, config.train.seed)?;
+    let model = state::load_model(
+        model,
+        &bytes,
+        &ck.info.path.join(weights.file()).display().to_string(),
+    )?;
+    Ok(LoadedModel {
+        model,
+        config,
+        state,
+        checkpoint: ck.info.path.clone(),
+        weights_bytes: bytes,
+    })
+}

@@ -1,0 +1,127 @@
+//! The trainer: configs, the training loop, checkpoints, milestones and video generation.
+//!
+//! Spec §6 (AVDC's `Trainer`, goal_diffusion.py:696-953) for the constants; the parts the original lacks —
+//! exact resume (RNG and data position), atomic checkpoints, a run lock, time budgets, signal handling, a
+//! held-out split — are documented where they live.
+
+pub mod ablate;
+pub mod config;
+pub mod data;
+pub mod denoise;
+pub mod device;
+pub mod eval;
+pub mod generate;
+pub mod import;
+pub mod load;
+pub mod metrics;
+pub mod milestone;
+pub mod progress;
+pub mod run;
+pub mod sample;
+pub mod signals;
+pub mod state;
+pub mod text;
+
+use std::path::PathBuf;
+
+pub use config::{RunConfig, RunConfigError};
+pub use device::{DeviceError, parse_device};
+pub use run::{ConfigSource, StopReason, TrainOptions, TrainOutcome, train};
+pub use signals::StopFlag;
+
+/// Why training (or evaluation/sampling) failed. Each variant names the run, file, step or key at fault.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// Another process holds the run (exit code 3).
+    #[error(transparent)]
+    Locked(#[from] avdc_checkpoints::LockError),
+    /// The run exists and `--resume` was not given.
+    #[error("run {0} already exists: pass --resume to continue it, or choose another --run folder")]
+    RunExists(PathBuf),
+    /// A new run needs a preset.
+    #[error("run {0} does not exist yet: pass --config FILE (a preset from configs/) to start it")]
+    NoConfig(PathBuf),
+    /// The config is invalid.
+    #[error(transparent)]
+    Config(#[from] RunConfigError),
+    /// The model config is invalid.
+    #[error(transparent)]
+    Model(#[from] crate::model::ConfigError),
+    /// The dataset cannot be opened.
+    #[error("dataset {path}: {source}")]
+    Data {
+        /// The dataset folder.
+        path: PathBuf,
+        /// The reason.
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// The loader failed.
+    #[error(transparent)]
+    Loader(#[from] avdc_datasets::loader::LoaderError),
+    /// The loader stopped producing batches (it cycles forever unless configured with epochs).
+    #[error("the data loader ended unexpectedly")]
+    LoaderEnded,
+    /// The text encoder could not be built.
+    #[error(transparent)]
+    TextSetup(#[from] text::TextSetupError),
+    /// Text encoding failed.
+    #[error(transparent)]
+    Text(#[from] avdc_text::TextError),
+    /// Diffusion failed.
+    #[error(transparent)]
+    Diffusion(#[from] crate::diffusion::DiffusionError),
+    /// The optimizer failed.
+    #[error(transparent)]
+    Optim(#[from] crate::optim::OptimError),
+    /// The EMA failed.
+    #[error(transparent)]
+    Ema(#[from] crate::ema::EmaError),
+    /// Saving or restoring state failed.
+    #[error(transparent)]
+    State(#[from] state::StateError),
+    /// The checkpoint store failed (existing checkpoints are untouched).
+    #[error(transparent)]
+    Store(#[from] avdc_checkpoints::StoreError),
+    /// A checkpoint's state.json does not fit.
+    #[error("checkpoint {path}: {reason}")]
+    BadState {
+        /// The checkpoint folder.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The loss became NaN or infinite.
+    #[error(
+        "loss is {value} at step {step}: training stopped; the last good checkpoint is {}",
+        last_checkpoint.as_ref().map(|p| p.display().to_string()).unwrap_or_else(|| "none (no checkpoint was written yet)".into())
+    )]
+    NonFinite {
+        /// The step whose loss was not finite.
+        step: u64,
+        /// The loss.
+        value: f32,
+        /// The newest checkpoint, kept as it was.
+        last_checkpoint: Option<PathBuf>,
+    },
+    /// A file could not be written or read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The backend could not read a tensor back.
+    #[error("backend: {0}")]
+    Backend(String),
+}
+
+impl TrainError {
+    /// The process exit code for this error: 3 when the run is locked by another process, else 1.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            TrainError::Locked(_) => 3,
+            _ => 1,
+        }
+    }
+}

@@ -1,0 +1,399 @@
+//! The training loop: `avdc-train` / `avdc-train --resume` / `avdc-finetune` all end up in [`train`].
+//!
+//! Reads top to bottom like nanoGPT's `train.py`: lock the run, resolve the config, build data, text encoder,
+//! model, EMA and optimizer, restore the newest valid checkpoint, then loop over steps, logging, sampling and
+//! checkpointing at fixed intervals. The loop stops at `train.steps` (the run is finished), at `--max-steps`, at
+//! the `--time-budget`, or at SIGTERM/SIGINT — always at a step boundary and after a checkpoint, so the next
+//! `--resume` continues at exactly the same step, batch and random draw (spec §6 gaps: the original resumes
+//! neither RNG nor data position, writes checkpoints in place and has no lock).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use avdc_checkpoints::{CheckpointStore, Retention, RunLock};
+use avdc_datasets::Dataset;
+use avdc_datasets::loader::{Batch, Cursor, Loader};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::config::RunConfig;
+use super::data;
+use super::metrics::{Metrics, Row};
+use super::progress::Progress;
+use super::signals::StopFlag;
+use super::state::{self, EMA_FILE, MODEL_FILE, OPTIMIZER_FILE, TrainState};
+use super::text::build_embedder;
+use super::{TrainError, milestone};
+use crate::diffusion::{DiffusionRng, GaussianDiffusion};
+use crate::ema::Ema;
+use crate::model::AvdcUnet;
+use crate::optim::{Adam, AdamConfig, backward};
+
+/// How a run is started.
+#[derive(Debug, Clone)]
+pub struct TrainOptions {
+    /// The run folder.
+    pub run: PathBuf,
+    /// The config of a new run (ignored when the run exists: its saved config is used).
+    pub config: Option<ConfigSource>,
+    /// `--set key=value` overrides.
+    pub sets: Vec<String>,
+    /// `--resume`: continue the run (or start it if it does not exist yet).
+    pub resume: bool,
+    /// Stop this invocation at this step (the run's own target stays `train.steps`).
+    pub max_steps: Option<u64>,
+    /// Checkpoint and stop before this much wall time has passed.
+    pub time_budget: Option<Duration>,
+    /// The device (without autodiff).
+    pub device: Device,
+    /// Initial weights for a new run (fine-tuning): online weights as safetensors bytes.
+    pub init_weights: Option<Vec<u8>>,
+    /// The command line, recorded in the lock.
+    pub command: String,
+    /// SIGTERM/SIGINT flag.
+    pub stop: StopFlag,
+}
+
+/// Where a new run's config comes from.
+#[derive(Debug, Clone)]
+pub enum ConfigSource {
+    /// A preset TOML file (`configs/*.toml`); `--set` overrides apply.
+    Preset(PathBuf),
+    /// An already resolved config (fine-tuning builds one); `--set` overrides apply.
+    Resolved(Box<RunConfig>),
+}
+
+/// Why a training invocation returned without error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// `train.steps` reached: the run is finished.
+    Finished,
+    /// `--max-steps` reached.
+    MaxSteps,
+    /// The time budget would have been exceeded by another step.
+    TimeBudget,
+    /// SIGTERM or SIGINT.
+    Signal,
+}
+
+/// What a training invocation did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainOutcome {
+    /// Step reached.
+    pub step: u64,
+    /// Step the invocation started from.
+    pub started_at: u64,
+    /// Why it stopped.
+    pub reason: StopReason,
+    /// The newest checkpoint folder.
+    pub checkpoint: Option<PathBuf>,
+    /// Loss of the last step run by this invocation.
+    pub last_loss: Option<f32>,
+}
+
+/// The resolved config of a run: the saved one (with overrides checked) or a new one from the preset.
+fn resolve_config(opts: &TrainOptions) -> Result<(RunConfig, bool), TrainError> {
+    let saved = opts.run.join("config.toml");
+    if saved.exists() {
+        if !opts.resume {
+            return Err(TrainError::RunExists(opts.run.clone()));
+        }
+        let base = RunConfig::load(&saved, &[])?;
+        let mut new = RunConfig::load(&saved, &opts.sets)?;
+        new.absolutize();
+        base.check_resume(&new, &opts.run)?;
+        Ok((new, true))
+    } else {
+        let mut c = match &opts.config {
+            None => return Err(TrainError::NoConfig(opts.run.clone())),
+            Some(ConfigSource::Preset(preset)) => RunConfig::load(preset, &opts.sets)?,
+            Some(ConfigSource::Resolved(c)) => c.with_overrides(&opts.sets)?,
+        };
+        c.absolutize();
+        Ok((c, false))
+    }
+}
+
+/// Saves the resolved config in the run folder (atomically).
+pub fn save_config(run: &Path, cfg: &RunConfig) -> Result<(), TrainError> {
+    let text = format!(
+        "# Resolved config of this run (written by avdc-train; edit only the keys --resume may change).\n{}",
+        cfg.to_toml()?
+    );
+    avdc_checkpoints::atomic::write_atomic(&run.join("config.toml"), text.as_bytes()).map_err(
+        |source| TrainError::Io {
+            path: run.join("config.toml"),
+            source,
+        },
+    )
+}
+
+fn tensor4(data: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+/// Runs (or continues) a training run. See the module docs for when it stops.
+pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
+    let _lock = RunLock::acquire(&opts.run, &opts.command)?;
+    let (cfg, existed) = resolve_config(opts)?;
+    cfg.validate()?;
+    save_config(&opts.run, &cfg)?;
+    let t0 = Instant::now();
+    let device = opts.device.clone();
+    let ad = device.clone().autodiff();
+
+    // Data and text.
+    let dataset = Arc::new(
+        Dataset::open(&cfg.data.path).map_err(|source| TrainError::Data {
+            path: cfg.data.path.clone(),
+            source: Box::new(source),
+        })?,
+    );
+    let (mut embedder, cached) = build_embedder(&cfg.text, &cfg.data.path, &device)?;
+    let text_id = embedder.identity().to_string();
+
+    // Model, EMA, optimizer, diffusion.
+    let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
+    let mut model = AvdcUnet::new(&cfg.model, &ad, cfg.train.seed)?;
+    let mut adam = Adam::new(AdamConfig {
+        lr: cfg.train.lr,
+        beta1: cfg.train.betas[0],
+        beta2: cfg.train.betas[1],
+        eps: cfg.train.eps,
+        max_grad_norm: cfg.train.grad_clip,
+    });
+    let store = CheckpointStore::open(&opts.run)?;
+    store.clean_stale()?;
+    let mut step = 0u64;
+    let mut cursor = Cursor::default();
+    let mut rng = DiffusionRng::new(cfg.train.seed);
+    let mut ema;
+    let mut checkpoint = None;
+    let mut log = Vec::new();
+    match store.load_latest()? {
+        Some(ck) => {
+            for (p, why) in &ck.skipped {
+                log.push(format!(
+                    "warning: skipped damaged checkpoint {}: {why}",
+                    p.display()
+                ));
+            }
+            let st: TrainState =
+                serde_json::from_value(ck.state.clone()).map_err(|e| TrainError::BadState {
+                    path: ck.info.path.clone(),
+                    reason: e.to_string(),
+                })?;
+            let file = |name: &str| {
+                ck.files.get(name).ok_or_else(|| TrainError::BadState {
+                    path: ck.info.path.clone(),
+                    reason: format!("{name} is missing"),
+                })
+            };
+            let what = |name: &str| ck.info.path.join(name).display().to_string();
+            model = state::load_model(model, file(MODEL_FILE)?, &what(MODEL_FILE))?;
+            state::load_optimizer(
+                &mut adam,
+                &model,
+                file(OPTIMIZER_FILE)?,
+                &what(OPTIMIZER_FILE),
+                &ad,
+            )?;
+            let ema_model = AvdcUnet::new(&cfg.model, &device, cfg.train.seed)?;
+            let ema_model = state::load_model(ema_model, file(EMA_FILE)?, &what(EMA_FILE))?;
+            ema = Ema::from_parts(ema_model, st.ema, cfg.train.ema.clone());
+            step = st.step;
+            cursor = st.cursor;
+            rng = DiffusionRng::from_state(st.rng);
+            checkpoint = Some(ck.info.path.clone());
+            log.push(format!("resumed {} at step {step}", opts.run.display()));
+        }
+        None => {
+            if let Some(bytes) = &opts.init_weights {
+                model = state::load_model(model, bytes, "initial weights")?;
+            }
+            ema = Ema::new(&model, cfg.train.ema.clone());
+            log.push(format!(
+                "{} run {} ({} videos, text encoder: {text_id}{})",
+                if existed { "restarted" } else { "started" },
+                opts.run.display(),
+                dataset.len(),
+                if cached { ", cached embeddings" } else { "" }
+            ));
+        }
+    }
+    let mut metrics =
+        Metrics::open(&opts.run.join("metrics.csv"), step).map_err(|source| TrainError::Io {
+            path: opts.run.join("metrics.csv"),
+            source,
+        })?;
+
+    let target = cfg.train.steps;
+    let stop_at = opts.max_steps.map_or(target, |m| m.min(target));
+    let started_at = step;
+    let progress = Progress::new("train", step, target, cfg.train.log_every);
+    for line in &log {
+        progress.println(line);
+    }
+    let save = |step: u64,
+                model: &AvdcUnet,
+                ema: &Ema<AvdcUnet>,
+                adam: &Adam,
+                cursor: Cursor,
+                rng: &DiffusionRng|
+     -> Result<PathBuf, TrainError> {
+        let st = TrainState {
+            step,
+            cursor,
+            rng: rng.state(),
+            ema: ema.state(),
+            config_hash: cfg.hash(),
+            text_encoder: text_id.clone(),
+            versions: state::versions(),
+        };
+        let files = [
+            (MODEL_FILE, state::model_bytes(model)?),
+            (EMA_FILE, state::model_bytes(ema.model())?),
+            (OPTIMIZER_FILE, state::optimizer_bytes(adam)?),
+            ("config.toml", cfg.to_toml()?.into_bytes()),
+        ];
+        let refs: Vec<(&str, &[u8])> = files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+        let state_json = serde_json::to_value(&st).map_err(|e| TrainError::BadState {
+            path: opts.run.clone(),
+            reason: e.to_string(),
+        })?;
+        let info = store.save(step, &refs, &state_json)?;
+        store.retain(Retention {
+            keep_last: cfg.train.keep_last,
+            keep_every: cfg.train.keep_every,
+        })?;
+        Ok(info.path)
+    };
+
+    if step >= target {
+        progress.finish();
+        return Ok(TrainOutcome {
+            step,
+            started_at,
+            reason: StopReason::Finished,
+            checkpoint,
+            last_loss: None,
+        });
+    }
+
+    let mut loader: Loader = data::train_loader(Arc::clone(&dataset), &cfg, cursor)?;
+    let mut step_secs: Option<f64> = None;
+    let mut save_secs = 0.0f64;
+    let mut last_loss = None;
+    let reason = loop {
+        if step >= stop_at {
+            break if step >= target {
+                StopReason::Finished
+            } else {
+                StopReason::MaxSteps
+            };
+        }
+        if opts.stop.is_set() {
+            break StopReason::Signal;
+        }
+        if let (Some(budget), Some(s)) = (opts.time_budget, step_secs) {
+            let need = t0.elapsed().as_secs_f64() + 1.5 * s + 2.0 * save_secs + 1.0;
+            if need > budget.as_secs_f64() {
+                break StopReason::TimeBudget;
+            }
+        }
+        let ts = Instant::now();
+        let mut total: Option<Tensor<1>> = None;
+        let mut samples = 0usize;
+        for _ in 0..cfg.train.grad_accum {
+            let batch: Batch = loader.next().ok_or(TrainError::LoaderEnded)??;
+            cursor = batch.next;
+            samples += batch.len();
+            let tokens = embedder.embed_tensor(&batch.tasks, &ad)?;
+            let x = tensor4(batch.x, batch.x_shape, &ad);
+            let xc = tensor4(batch.x_cond, batch.x_cond_shape, &ad);
+            let losses = diffusion.training_loss(&model, x, xc, tokens, &mut rng)?;
+            let l = losses.loss / (cfg.train.grad_accum as f32);
+            total = Some(match total {
+                None => l,
+                Some(t) => t + l,
+            });
+        }
+        let Some(loss) = total else {
+            return Err(TrainError::LoaderEnded);
+        };
+        let loss_value: f32 = loss
+            .clone()
+            .into_data()
+            .try_into_vec::<f32>()
+            .ok()
+            .and_then(|v| v.first().copied())
+            .unwrap_or(f32::NAN);
+        if !loss_value.is_finite() {
+            return Err(TrainError::NonFinite {
+                step: step + 1,
+                value: loss_value,
+                last_checkpoint: checkpoint.clone(),
+            });
+        }
+        let grads = backward(&loss, &model);
+        let (updated, report) = adam.clip_and_step(model, grads)?;
+        model = updated;
+        step += 1;
+        ema.update(&model)?;
+        let secs = ts.elapsed().as_secs_f64();
+        step_secs = Some(step_secs.map_or(secs, |s| 0.8 * s + 0.2 * secs));
+        last_loss = Some(loss_value);
+        metrics
+            .append(&Row {
+                step,
+                loss: loss_value,
+                grad_norm: report.total_norm,
+                lr: cfg.train.lr,
+                samples_per_s: samples as f64 / secs.max(1e-9),
+                seconds: secs,
+            })
+            .map_err(|source| TrainError::Io {
+                path: metrics.path().to_path_buf(),
+                source,
+            })?;
+        progress.update(step, &format!("loss {loss_value:.4}"));
+        if step % cfg.train.save_every == 0 || step == target {
+            let s0 = Instant::now();
+            checkpoint = Some(save(step, &model, &ema, &adam, cursor, &rng)?);
+            save_secs = save_secs.max(s0.elapsed().as_secs_f64());
+        }
+        let sample_now =
+            (cfg.train.sample_every > 0 && step % cfg.train.sample_every == 0) || step == target;
+        if sample_now {
+            let written = milestone::write_milestone(
+                &opts.run,
+                &cfg,
+                Arc::clone(&dataset),
+                ema.model(),
+                &diffusion,
+                &mut embedder,
+                &device,
+                step,
+            )?;
+            if let Some(p) = written {
+                progress.println(&format!("step {step}: samples {}", p.display()));
+            }
+        }
+    };
+    // Always leave a checkpoint of the step reached.
+    if checkpoint
+        .as_ref()
+        .is_none_or(|p| !p.ends_with(avdc_checkpoints::store::step_dir_name(step)))
+        && step > started_at
+    {
+        checkpoint = Some(save(step, &model, &ema, &adam, cursor, &rng)?);
+    }
+    progress.finish();
+    Ok(TrainOutcome {
+        step,
+        started_at,
+        reason,
+        checkpoint,
+        last_loss,
+    })
+}
