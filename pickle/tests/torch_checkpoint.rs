@@ -1,0 +1,321 @@
+//! The micro AVDC checkpoint `avdc-checkpoint/model-1.pt` (written by AVDC's own `Trainer.save`) against its
+//! README, `meta.json`, `outputs.safetensors` and the diffusion schedule golden file.
+
+mod common;
+
+use avdc_pickle::torch::TorchCheckpoint;
+use avdc_pickle::{TorchDtype, Value};
+use safetensors::SafeTensors;
+
+fn open() -> TorchCheckpoint {
+    TorchCheckpoint::open(common::golden("avdc-checkpoint/model-1.pt")).unwrap()
+}
+
+fn st_f32(st: &SafeTensors, name: &str) -> Vec<f32> {
+    let t = st.tensor(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+    assert_eq!(t.dtype(), safetensors::Dtype::F32, "{name}");
+    t.data()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+#[test]
+fn zip_layout_and_top_level() {
+    let ck = open();
+    // README: 779 stored members under one root folder `model-1/`, payloads 64-byte aligned, ZIP64 EOCD.
+    assert_eq!(ck.index.entries.len(), 779);
+    assert_eq!(ck.archive_root, "model-1");
+    assert!(!ck.big_endian);
+    assert!(
+        ck.index
+            .entries
+            .iter()
+            .all(|e| e.method == 0 && e.name.starts_with("model-1/"))
+    );
+    for e in ck
+        .index
+        .entries
+        .iter()
+        .filter(|e| e.name.starts_with("model-1/data/"))
+    {
+        assert_eq!(
+            e.data_offset % 64,
+            0,
+            "{} payload at {}",
+            e.name,
+            e.data_offset
+        );
+    }
+    assert_eq!(ck.index.get("model-1/data.pkl").unwrap().size, 139_169);
+    // 773 distinct storages: 772 FloatStorage + 1 LongStorage.
+    assert_eq!(ck.storages.len(), 773);
+    assert_eq!(
+        ck.storages
+            .values()
+            .filter(|s| s.dtype == TorchDtype::I64)
+            .count(),
+        1
+    );
+    assert!(ck.storages.values().all(|s| s.location == "cpu"));
+    let keys: Vec<&str> = ck
+        .root
+        .as_dict()
+        .unwrap()
+        .iter()
+        .map(|(k, _)| k.as_str().unwrap())
+        .collect();
+    assert_eq!(keys, ["step", "model", "opt", "ema", "scaler", "version"]);
+    assert_eq!(ck.root.get("step"), Some(&Value::Int(130)));
+    assert_eq!(ck.root.get("version").and_then(Value::as_str), Some("0.0"));
+    let scaler = ck.root.get("scaler").unwrap();
+    assert_eq!(scaler.get("scale"), Some(&Value::Float(65536.0)));
+    assert_eq!(scaler.get("_growth_tracker"), Some(&Value::Int(130)));
+    let group = &ck
+        .root
+        .get("opt")
+        .unwrap()
+        .get("param_groups")
+        .unwrap()
+        .as_seq()
+        .unwrap()[0];
+    assert_eq!(group.get("lr"), Some(&Value::Float(0.001)));
+    assert_eq!(
+        group.get("betas"),
+        Some(&Value::Tuple(vec![Value::Float(0.9), Value::Float(0.99)]))
+    );
+    assert_eq!(group.get("params").unwrap().as_seq().unwrap().len(), 149);
+    let state = ck.root.get("opt").unwrap().get("state").unwrap();
+    assert_eq!(state.as_dict().unwrap().len(), 149);
+    let s43 = state.get_int(43).unwrap();
+    let step = s43.get("step").unwrap().as_tensor().unwrap();
+    assert!(step.shape.is_empty());
+    assert_eq!(ck.read_f32(step, "opt.state.43.step").unwrap(), [130.0]);
+}
+
+#[test]
+fn state_dict_keys_shapes_and_storage_keys_match_meta_json() {
+    let ck = open();
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(common::golden("avdc-checkpoint/meta.json")).unwrap(),
+    )
+    .unwrap();
+    for (dict, meta_key, n) in [("model", "model_keys", 162), ("ema", "ema_keys", 326)] {
+        let sd = ck.state_dict(dict).unwrap();
+        let expect = meta[meta_key].as_array().unwrap();
+        assert_eq!((sd.len(), expect.len()), (n, n), "{dict}");
+        for ((name, t), e) in sd.iter().zip(expect) {
+            // meta.json rows: [name, shape, dtype, storage key]
+            assert_eq!(name, e[0].as_str().unwrap());
+            let shape: Vec<u64> = e[1]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|d| d.as_u64().unwrap())
+                .collect();
+            assert_eq!(t.shape, shape, "{name}");
+            assert_eq!(t.storage.dtype.name(), e[2].as_str().unwrap(), "{name}");
+            assert_eq!(t.storage.key, e[3].as_str().unwrap(), "{name}");
+            assert!(
+                t.is_contiguous() && t.offset == 0 && !t.requires_grad,
+                "{name}"
+            );
+        }
+    }
+    let model = ck.state_dict("model").unwrap();
+    assert_eq!(model[13].0, "model.unet.time_embed.0.weight");
+    assert_eq!(model[13].1.shape, [128, 32]);
+    // ema.step is int64 [1] = [130]; ema.initted float32 [1] = [1.0].
+    let ema = ck.state_dict("ema").unwrap();
+    let step = &ema.iter().find(|(n, _)| n == "step").unwrap().1;
+    assert_eq!(step.storage.dtype, TorchDtype::I64);
+    assert_eq!(ck.read_i64(step, "ema.step").unwrap(), [130]);
+    assert!(
+        ck.read_f32(step, "ema.step").is_err(),
+        "int64 is not read as f32"
+    );
+    let initted = &ema.iter().find(|(n, _)| n == "initted").unwrap().1;
+    assert_eq!(ck.read_f32(initted, "ema.initted").unwrap(), [1.0]);
+    // online_model.* shares the storages of model.* (same keys, same bytes).
+    for (name, t) in &model {
+        let online = &ema
+            .iter()
+            .find(|(n, _)| *n == format!("online_model.{name}"))
+            .unwrap()
+            .1;
+        assert_eq!(online.storage, t.storage, "{name}");
+    }
+}
+
+#[test]
+fn schedule_buffers_are_bit_identical_to_golden_schedule() {
+    let ck = open();
+    let bytes = std::fs::read(common::golden("diffusion/schedule.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let model = ck.state_dict("model").unwrap();
+    let ema = ck.state_dict("ema").unwrap();
+    let names = [
+        "betas",
+        "alphas_cumprod",
+        "alphas_cumprod_prev",
+        "sqrt_alphas_cumprod",
+        "sqrt_one_minus_alphas_cumprod",
+        "log_one_minus_alphas_cumprod",
+        "sqrt_recip_alphas_cumprod",
+        "sqrt_recipm1_alphas_cumprod",
+        "posterior_variance",
+        "posterior_log_variance_clipped",
+        "posterior_mean_coef1",
+        "posterior_mean_coef2",
+        "loss_weight",
+    ];
+    for (i, name) in names.iter().enumerate() {
+        assert_eq!(
+            model[i].0, *name,
+            "schedule buffers come first, in this order"
+        );
+        let want: Vec<u32> = st_f32(&st, name).iter().map(|x| x.to_bits()).collect();
+        let got: Vec<u32> = ck
+            .read_f32(&model[i].1, name)
+            .unwrap()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect();
+        assert_eq!(got, want, "model.{name}");
+        let e = &ema
+            .iter()
+            .find(|(n, _)| *n == format!("ema_model.{name}"))
+            .unwrap()
+            .1;
+        let got: Vec<u32> = ck
+            .read_f32(e, name)
+            .unwrap()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect();
+        assert_eq!(got, want, "ema_model.{name}");
+    }
+}
+
+#[test]
+fn parameters_match_reference_tensors() {
+    let ck = open();
+    let bytes = std::fs::read(common::golden("avdc-checkpoint/outputs.safetensors")).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let ema = ck.root.get("ema").unwrap();
+    let model = ck.root.get("model").unwrap();
+    let mut n = 0;
+    for (ref_name, _) in st.tensors() {
+        // README mapping rule: EMA weights = ema['ema_model.model.unet.' + name],
+        // online = model['model.unet.' + name], Adam moments = opt.state[i] with i the index among model.unet.*.
+        let (t, label) = if let Some(p) = ref_name.strip_prefix("ema_param.") {
+            (ema.get(&format!("ema_model.model.unet.{p}")), p.to_string())
+        } else if let Some(p) = ref_name.strip_prefix("online_param.") {
+            (model.get(&format!("model.unet.{p}")), p.to_string())
+        } else if let Some(p) = ref_name.strip_prefix("adam_exp_avg.") {
+            assert_eq!(p, "input_blocks.0.0.temporal_conv.weight");
+            (
+                ck.root
+                    .get("opt")
+                    .unwrap()
+                    .get("state")
+                    .unwrap()
+                    .get_int(43)
+                    .unwrap()
+                    .get("exp_avg"),
+                p.to_string(),
+            )
+        } else if let Some(p) = ref_name.strip_prefix("adam_exp_avg_sq.") {
+            (
+                ck.root
+                    .get("opt")
+                    .unwrap()
+                    .get("state")
+                    .unwrap()
+                    .get_int(43)
+                    .unwrap()
+                    .get("exp_avg_sq"),
+                p.to_string(),
+            )
+        } else {
+            continue;
+        };
+        let t = t
+            .and_then(Value::as_tensor)
+            .unwrap_or_else(|| panic!("no tensor for {ref_name}"));
+        let got: Vec<u32> = ck
+            .read_f32(t, &label)
+            .unwrap()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect();
+        let want: Vec<u32> = st_f32(&st, &ref_name).iter().map(|x| x.to_bits()).collect();
+        assert_eq!(got, want, "{ref_name}");
+        n += 1;
+    }
+    assert_eq!(n, 14, "6 EMA + 6 online parameters + 2 Adam moments");
+    // EMA differs from the online weights (README: max |EMA - online| = 0.01253).
+    let a = ck
+        .read_f32(
+            ema.get("ema_model.model.unet.time_embed.0.weight")
+                .unwrap()
+                .as_tensor()
+                .unwrap(),
+            "e",
+        )
+        .unwrap();
+    let b = ck
+        .read_f32(
+            model
+                .get("model.unet.time_embed.0.weight")
+                .unwrap()
+                .as_tensor()
+                .unwrap(),
+            "o",
+        )
+        .unwrap();
+    assert!(a.iter().zip(&b).any(|(x, y)| x != y));
+}
+
+#[test]
+fn truncated_or_corrupt_checkpoints_are_typed_errors() {
+    use avdc_pickle::torch::TorchError;
+    let good = std::fs::read(common::golden("avdc-checkpoint/model-1.pt")).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let p = tmp.path().join("model-9.pt");
+    let ck = open();
+    let pkl = ck.index.get("model-1/data.pkl").unwrap().clone();
+    let mut cases: Vec<(Vec<u8>, &str)> = vec![
+        (good[..10].to_vec(), "too short"),
+        (good[..good.len() / 2].to_vec(), "end-of-central-directory"),
+        (good[..good.len() - 10].to_vec(), "end-of-central-directory"),
+    ];
+    // The first local header's signature broken.
+    let mut b = good.clone();
+    b[0] = b'X';
+    cases.push((b, "local header signature"));
+    // data.pkl garbled: its first opcode (PROTO) becomes an unknown byte.
+    let mut b = good.clone();
+    b[pkl.data_offset as usize] = 0xff;
+    cases.push((b, "unknown pickle opcode 0xff at byte 0"));
+    // The zip member data/0 renamed in the central directory (its last occurrence in the file, since the
+    // directory follows the payloads): the storage record is missing.
+    let mut b = good.clone();
+    let cd_name = b"model-1/data/0";
+    let at = b
+        .windows(cd_name.len() + 1)
+        .rposition(|w| &w[..cd_name.len()] == cd_name && !w[cd_name.len()].is_ascii_digit())
+        .expect("central directory entry of data/0");
+    b[at + cd_name.len() - 1] = b'x';
+    cases.push((b, "storage 0: no zip member model-1/data/0"));
+    for (bytes, expect) in cases {
+        std::fs::write(&p, &bytes).unwrap();
+        let e = TorchCheckpoint::open(&p).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("model-9.pt") && msg.contains(expect),
+            "{expect}: {msg}"
+        );
+        assert!(!matches!(e, TorchError::Io { .. }), "{msg}");
+    }
+}
