@@ -62,6 +62,17 @@ pub fn finetune(opts: FinetuneOptions) -> Result<TrainOutcome, FinetuneError> {
         Some(p) => RunConfig::load(p, &[])?,
         None => src.config.clone(),
     };
+    // The `--set` overrides are applied here too (train() applies them again, idempotently), so that a
+    // model change made with `--set model.X=...` is refused naming the key before the run folder is created,
+    // instead of failing later on a tensor shape with a half-made run left behind.
+    let cfg_checked = cfg.with_overrides(&opts.train.sets)?;
+    if cfg_checked.model != src.config.model {
+        let key = changed_key(&src.config.model, &cfg_checked.model);
+        return Err(FinetuneError::ModelMismatch {
+            key,
+            source_dir: src.checkpoint.clone(),
+        });
+    }
     if cfg.model != src.config.model {
         let key = changed_key(&src.config.model, &cfg.model);
         return Err(FinetuneError::ModelMismatch {

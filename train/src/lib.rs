@@ -2,4 +2,8 @@
 #![deny(missing_docs)]
 
 pub mod diffusion;
+pub mod ema;
 pub mod model;
+pub mod optim;
+pub mod report;
+pub mod trainer;

@@ -28,6 +28,7 @@ pub const RESUMABLE_KEYS: &[&str] = &[
     "data.path",
     "data.threads",
     "data.prefetch",
+    "data.cache_mb",
     "sample",
 ];
 
@@ -74,6 +75,14 @@ pub struct DataConfig {
     /// Batches prepared ahead.
     #[serde(default = "default_prefetch")]
     pub prefetch: usize,
+    /// Memory for the loader's clip cache, MiB (used only when every clip is deterministic, e.g. Bridge's
+    /// uniform sampler without random crops; 0 disables it).
+    #[serde(default = "default_cache_mb")]
+    pub cache_mb: u64,
+}
+
+fn default_cache_mb() -> u64 {
+    1024
 }
 
 fn default_threads() -> usize {

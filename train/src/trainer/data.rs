@@ -33,6 +33,7 @@ pub fn loader_config(cfg: &RunConfig) -> LoaderConfig {
     l.seed = cfg.train.seed;
     l.threads = cfg.data.threads.max(1);
     l.prefetch = cfg.data.prefetch.max(1);
+    l.cache_bytes = cfg.data.cache_mb << 20;
     l
 }
 

@@ -193,8 +193,10 @@ pub fn import_avdc(
             let step_v = v
                 .get("step")
                 .ok_or_else(|| bad(file, format!("opt.state[{i}].step is missing")))?;
+            // Adam's state is keyed by the parameter paths of `AvdcUnet`, whose UNet sits in the field `unet`
+            // (the trainer's optimizer.safetensors says `exp_avg/unet.input_blocks...`).
             records.insert(
-                name.clone(),
+                format!("unet.{name}"),
                 AdamParamRecord {
                     step: scalar_tensor(&ck, file, step_v, &format!("opt.state[{i}].step"))? as u64,
                     exp_avg,

@@ -5,6 +5,7 @@
 //! held-out split — are documented where they live.
 
 pub mod ablate;
+pub mod bench;
 pub mod config;
 pub mod data;
 pub mod denoise;

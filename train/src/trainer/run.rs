@@ -380,11 +380,11 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             }
         }
     };
-    // Always leave a checkpoint of the step reached.
+    // Always leave a checkpoint of the step reached (also of step 0 for a run stopped before its first step,
+    // so that the untrained model can be evaluated).
     if checkpoint
         .as_ref()
         .is_none_or(|p| !p.ends_with(avdc_checkpoints::store::step_dir_name(step)))
-        && step > started_at
     {
         checkpoint = Some(save(step, &model, &ema, &adam, cursor, &rng)?);
     }

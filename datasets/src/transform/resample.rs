@@ -1,0 +1,320 @@
+//! PIL's antialiased bilinear resize (`Image.resize(size, Image.BILINEAR)`), re-stated for RGB8.
+//!
+//! Why PIL's algorithm and not the `image` crate's: AVDC resizes with torchvision/torchvideotransforms on PIL
+//! images (Bridge `Resize((48, 64))`, iTHOR `Resize((64, 64))`), and a model trained on PIL's pixels sees slightly
+//! different pixels from any other resampler. This follows Pillow's `libImaging/Resample.c`
+//! (`precompute_coeffs`, `normalize_coeffs_8bpc`, `ImagingResampleHorizontal_8bpc` / `Vertical_8bpc`):
+//!
+//! - separable: a horizontal pass (skipped when the width is unchanged) into an 8-bit intermediate, then a vertical
+//!   pass (skipped when the height is unchanged);
+//! - triangle filter `f(x) = max(0, 1 − |x|)` with support 1, widened by `scale = in/out` when downscaling
+//!   (`filterscale = max(scale, 1)`, support `= filterscale`): this is the antialiasing;
+//! - output pixel `o` is centred at `c = (o + 0.5)·scale`, taps `x ∈ [⌊c − support + 0.5⌋, ⌊c + support + 0.5⌋)`
+//!   clipped to the image, weights `f((x − c + 0.5)/filterscale)` normalised to sum 1 in `f64`;
+//! - weights are then rounded to fixed point with 22 fraction bits (`PRECISION_BITS = 32 − 8 − 2`), each pass
+//!   accumulates `2^21 + Σ pixel·weight` in `i32` and keeps `clamp(acc >> 22, 0, 255)`.
+//!
+//! Doing the same integer arithmetic makes the output bit-identical to Pillow's, not merely close. One caveat:
+//! Pillow 13 (python-pillow/Pillow#9549, 2026) runs the vertical pass first when the height shrinks much more
+//! than the width; that changes some pixels by ±1. We keep the horizontal-first order of Pillow ≤ 12, which is
+//! what AVDC's checkpoints were trained with (tested against both in `tests/transform.rs`).
+
+/// Fraction bits of the fixed-point weights (Pillow's `PRECISION_BITS`).
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// Precomputed taps of one 1-D resampling from `in_size` to `out_size` samples.
+#[derive(Debug, Clone)]
+pub(crate) struct Coeffs {
+    in_size: usize,
+    out_size: usize,
+    /// Taps per output sample (the stride of `weights`).
+    ksize: usize,
+    /// `(first input sample, number of taps)` per output sample.
+    bounds: Vec<(usize, usize)>,
+    /// Fixed-point weights, `ksize` per output sample (unused tail entries are 0).
+    weights: Vec<i32>,
+}
+
+impl Coeffs {
+    /// Pillow's `precompute_coeffs` for the box `[0, in_size)` with the bilinear filter, then
+    /// `normalize_coeffs_8bpc`.
+    pub(crate) fn new(in_size: usize, out_size: usize) -> Coeffs {
+        let scale = in_size as f64 / out_size as f64;
+        let filterscale = scale.max(1.0);
+        let support = filterscale; // bilinear support 1.0, times filterscale
+        let ksize = support.ceil() as usize * 2 + 1;
+        let ss = 1.0 / filterscale;
+        let mut bounds = Vec::with_capacity(out_size);
+        let mut weights = vec![0i32; out_size * ksize];
+        let mut pre = vec![0f64; ksize];
+        for xx in 0..out_size {
+            let center = (xx as f64 + 0.5) * scale;
+            // C's `(int)` truncates toward zero; negative values are clamped to 0 right after, so this agrees.
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(in_size as i64) as usize;
+            let n = xmax.saturating_sub(xmin).min(ksize);
+            let mut ww = 0.0f64;
+            for (x, w) in pre.iter_mut().enumerate().take(n) {
+                let t = ((x + xmin) as f64 - center + 0.5) * ss;
+                *w = triangle(t);
+                ww += *w;
+            }
+            let k = &mut weights[xx * ksize..xx * ksize + ksize];
+            for x in 0..n {
+                let w = if ww != 0.0 { pre[x] / ww } else { pre[x] };
+                let scaled = w * f64::from(1u32 << PRECISION_BITS);
+                k[x] = if w < 0.0 {
+                    (-0.5 + scaled) as i32
+                } else {
+                    (0.5 + scaled) as i32
+                };
+            }
+            bounds.push((xmin, n));
+        }
+        Coeffs {
+            in_size,
+            out_size,
+            ksize,
+            bounds,
+            weights,
+        }
+    }
+
+    /// Whether these taps were built for `in_size → out_size`.
+    pub(crate) fn is_for(&self, in_size: usize, out_size: usize) -> bool {
+        self.in_size == in_size && self.out_size == out_size
+    }
+
+    /// The input range `[first, end)` that output samples `[lo, hi)` read.
+    fn input_span(&self, lo: usize, hi: usize) -> (usize, usize) {
+        let first = self.bounds[lo].0;
+        let end = self.bounds[lo..hi]
+            .iter()
+            .map(|&(x, n)| x + n)
+            .max()
+            .unwrap_or(first);
+        (first, end)
+    }
+}
+
+/// Pillow's `bilinear_filter`: the triangle `max(0, 1 − |x|)`.
+fn triangle(x: f64) -> f64 {
+    let x = x.abs();
+    if x < 1.0 { 1.0 - x } else { 0.0 }
+}
+
+/// Pillow's `clip8`: the accumulator shifted back to 8 bits and clamped.
+#[inline]
+fn clip8(acc: i32) -> u8 {
+    (acc >> PRECISION_BITS).clamp(0, 255) as u8
+}
+
+/// A borrowed RGB8 image, possibly a window of a larger one (`stride` bytes per row).
+#[derive(Debug, Clone, Copy)]
+pub struct RgbView<'a> {
+    /// Pixels; row `y` starts at `y * stride`.
+    pub data: &'a [u8],
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Bytes from one row to the next (≥ `3 * width`).
+    pub stride: usize,
+}
+
+impl<'a> RgbView<'a> {
+    /// A whole, tightly packed image; `None` when `data` is not `width * height * 3` bytes.
+    pub fn packed(data: &'a [u8], width: usize, height: usize) -> Option<RgbView<'a>> {
+        (data.len() == width * height * 3).then_some(RgbView {
+            data,
+            width,
+            height,
+            stride: width * 3,
+        })
+    }
+
+    /// The window `[x, x + w) × [y, y + h)`; `None` when it does not fit.
+    pub fn window(&self, x: usize, y: usize, w: usize, h: usize) -> Option<RgbView<'a>> {
+        if x + w > self.width || y + h > self.height || w == 0 || h == 0 {
+            return None;
+        }
+        let start = y * self.stride + x * 3;
+        let end = (y + h - 1) * self.stride + (x + w) * 3;
+        Some(RgbView {
+            data: &self.data[start..end],
+            width: w,
+            height: h,
+            stride: self.stride,
+        })
+    }
+
+    /// Row `y` (`3 * width` bytes).
+    #[inline]
+    pub fn row(&self, y: usize) -> &'a [u8] {
+        let start = y * self.stride;
+        &self.data[start..start + self.width * 3]
+    }
+}
+
+/// Reusable buffers and taps for [`resize_into`] (one per worker thread).
+#[derive(Debug, Default)]
+pub(crate) struct ResizeScratch {
+    horizontal: Option<Coeffs>,
+    vertical: Option<Coeffs>,
+    tmp: Vec<u8>,
+}
+
+fn cached(slot: &mut Option<Coeffs>, in_size: usize, out_size: usize) -> &Coeffs {
+    if !slot.as_ref().is_some_and(|c| c.is_for(in_size, out_size)) {
+        *slot = Some(Coeffs::new(in_size, out_size));
+    }
+    slot.get_or_insert_with(|| Coeffs::new(in_size, out_size))
+}
+
+/// Resizes `src` to `out_w × out_h` exactly as Pillow's `resize(BILINEAR)` does, writing a packed RGB8 image
+/// into `out` (resized to `out_w * out_h * 3` bytes).
+pub(crate) fn resize_into(
+    src: RgbView<'_>,
+    out_w: usize,
+    out_h: usize,
+    scratch: &mut ResizeScratch,
+    out: &mut Vec<u8>,
+) {
+    out.clear();
+    out.resize(out_w * out_h * 3, 0);
+    let need_h = out_w != src.width;
+    let need_v = out_h != src.height;
+    let ResizeScratch {
+        horizontal,
+        vertical,
+        tmp,
+    } = scratch;
+    match (need_h, need_v) {
+        (false, false) => {
+            for y in 0..src.height {
+                out[y * out_w * 3..(y + 1) * out_w * 3].copy_from_slice(src.row(y));
+            }
+        }
+        (true, false) => {
+            let hk = cached(horizontal, src.width, out_w);
+            horizontal_pass(src, 0, src.height, hk, out);
+        }
+        (false, true) => {
+            let vk = cached(vertical, src.height, out_h);
+            vertical_pass(src, 0, vk, out);
+        }
+        (true, true) => {
+            // As Pillow: the horizontal pass only runs over the rows the vertical pass will read.
+            let vk = cached(vertical, src.height, out_h).clone();
+            let (y0, y1) = vk.input_span(0, out_h);
+            let hk = cached(horizontal, src.width, out_w);
+            tmp.clear();
+            tmp.resize(out_w * (y1 - y0) * 3, 0);
+            horizontal_pass(src, y0, y1, hk, tmp);
+            let mid = RgbView {
+                data: tmp,
+                width: out_w,
+                height: y1 - y0,
+                stride: out_w * 3,
+            };
+            vertical_pass(mid, y0, &vk, out);
+            *vertical = Some(vk);
+        }
+    }
+}
+
+/// Rows `[y0, y1)` of `src` resampled horizontally into `out` (packed, `hk.out_size` wide).
+fn horizontal_pass(src: RgbView<'_>, y0: usize, y1: usize, hk: &Coeffs, out: &mut [u8]) {
+    let out_w = hk.out_size;
+    let half = 1i32 << (PRECISION_BITS - 1);
+    for (row_out, y) in out.chunks_exact_mut(out_w * 3).zip(y0..y1) {
+        let row = src.row(y);
+        for (xx, px) in row_out.chunks_exact_mut(3).enumerate() {
+            let (xmin, n) = hk.bounds[xx];
+            let k = &hk.weights[xx * hk.ksize..xx * hk.ksize + n];
+            let taps = &row[xmin * 3..(xmin + n) * 3];
+            let (mut r, mut g, mut b) = (half, half, half);
+            for (p, &w) in taps.chunks_exact(3).zip(k) {
+                r += i32::from(p[0]) * w;
+                g += i32::from(p[1]) * w;
+                b += i32::from(p[2]) * w;
+            }
+            px[0] = clip8(r);
+            px[1] = clip8(g);
+            px[2] = clip8(b);
+        }
+    }
+}
+
+/// `src` (whose row 0 is input row `row_offset`) resampled vertically into `out` (packed).
+fn vertical_pass(src: RgbView<'_>, row_offset: usize, vk: &Coeffs, out: &mut [u8]) {
+    let w3 = src.width * 3;
+    let mut acc = vec![0i32; w3];
+    for (yy, row_out) in out.chunks_exact_mut(w3).enumerate() {
+        let (ymin, n) = vk.bounds[yy];
+        let k = &vk.weights[yy * vk.ksize..yy * vk.ksize + n];
+        let row = |j: usize| src.row(ymin + j - row_offset);
+        // The common tap counts get a loop that keeps the sum in a register (one pass over the row); the sums
+        // and their order are the same as the generic path's.
+        match n {
+            2 => vertical_row::<2>([row(0), row(1)], k, row_out),
+            3 => vertical_row::<3>([row(0), row(1), row(2)], k, row_out),
+            4 => vertical_row::<4>([row(0), row(1), row(2), row(3)], k, row_out),
+            5 => vertical_row::<5>([row(0), row(1), row(2), row(3), row(4)], k, row_out),
+            6 => vertical_row::<6>([row(0), row(1), row(2), row(3), row(4), row(5)], k, row_out),
+            7 => vertical_row::<7>(
+                [row(0), row(1), row(2), row(3), row(4), row(5), row(6)],
+                k,
+                row_out,
+            ),
+            _ => {
+                acc.fill(1i32 << (PRECISION_BITS - 1));
+                for (j, &w) in k.iter().enumerate() {
+                    for (a, &p) in acc.iter_mut().zip(row(j)) {
+                        *a += i32::from(p) * w;
+                    }
+                }
+                for (o, &a) in row_out.iter_mut().zip(&acc) {
+                    *o = clip8(a);
+                }
+            }
+        }
+    }
+}
+
+/// One output row of the vertical pass with `N` taps: `out[x] = clip8(2^21 + Σ_j rows[j][x]·k[j])`.
+#[inline]
+fn vertical_row<const N: usize>(rows: [&[u8]; N], k: &[i32], out: &mut [u8]) {
+    let mut w = [0i32; N];
+    w.copy_from_slice(&k[..N]);
+    let len = out.len();
+    let rows = rows.map(|r| &r[..len]);
+    for (x, o) in out.iter_mut().enumerate() {
+        let mut a = 1i32 << (PRECISION_BITS - 1);
+        for j in 0..N {
+            a += i32::from(rows[j][x]) * w[j];
+        }
+        *o = clip8(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn weights_sum_to_one_in_fixed_point_within_rounding() {
+        for (i, o) in [(128, 48), (128, 64), (48, 64), (320, 128), (7, 3), (3, 7)] {
+            let c = Coeffs::new(i, o);
+            for xx in 0..o {
+                let s: i32 = c.weights[xx * c.ksize..xx * c.ksize + c.bounds[xx].1]
+                    .iter()
+                    .sum();
+                assert!(
+                    (s - (1 << PRECISION_BITS)).abs() <= c.ksize as i32,
+                    "{i}->{o} sample {xx}: {s}"
+                );
+            }
+        }
+    }
+}
