@@ -18,7 +18,9 @@ use std::sync::Arc;
 
 use avdc_datasets::codec::{decode_rgb8, encode_png};
 use avdc_datasets::loader::LoaderConfig;
-use avdc_datasets::loader::bench::{BenchResult, time_decode_limit, time_loader, time_memcpy};
+use avdc_datasets::loader::bench::{
+    BenchResult, time_decode_limit, time_loader, time_memcpy, time_memcpy_fresh,
+};
 use avdc_datasets::manifest::{MANIFEST_FORMAT, Manifest};
 use avdc_datasets::schema::{self, Codec, SCHEMA_VERSION};
 use avdc_datasets::shard::{ShardWriter, ShardWriterOptions};
@@ -316,6 +318,14 @@ fn main() -> AnyResult<()> {
         let batch = if bytes > 400_000 { 16 } else { 32 };
         let r = time_memcpy(
             &format!("memcpy of {bytes} B/sample"),
+            bytes,
+            batch,
+            20_000 * scale as u64,
+        );
+        print(&r);
+        results.push(r);
+        let r = time_memcpy_fresh(
+            &format!("memcpy of {bytes} B/sample, fresh f32 Vec"),
             bytes,
             batch,
             20_000 * scale as u64,

@@ -4,4 +4,15 @@
 //! hands the videos, in a deterministic order, to the shard writer of `avdc-datasets`.
 #![deny(missing_docs)]
 
+pub mod avdc;
+pub mod bridge_numpy;
+pub mod bridge_raw;
+pub mod captions;
+pub mod frames;
+pub mod lerobot;
+pub mod pipeline;
+pub mod registry;
+pub mod rlds;
 pub mod source;
+pub mod video;
+pub mod videos;

@@ -20,23 +20,8 @@ pub struct Unit {
     pub root: PathBuf,
 }
 
-/// A video (or a whole unit) that could not be ingested, with the reason. Listed in the manifest's rejects.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Reject {
-    /// The file, folder or `file#episode/view` that failed.
-    pub path: String,
-    /// Why, in words that name the key, record or frame at fault.
-    pub reason: String,
-}
-
-/// A warning that did not stop a video (e.g. a missing `lang.txt` that fell back to the folder name).
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct Warning {
-    /// The file or folder concerned.
-    pub path: String,
-    /// What happened.
-    pub message: String,
-}
+/// Rejects and warnings are the manifest's own types, so that what a reader reports is what the manifest lists.
+pub use avdc_datasets::manifest::{Reject, Warning};
 
 /// What loading one unit produced.
 #[derive(Debug, Default)]

@@ -145,3 +145,36 @@ pub fn time_memcpy(label: &str, bytes_per_sample: u64, batch: usize, samples: u6
         bytes_per_sample,
     }
 }
+
+/// Like [`time_memcpy`], but each copy goes into a freshly allocated, never-touched `Vec` of `f32` (as the loader
+/// hands out a new batch every step, whose pages the kernel must fault in): the fair baseline for the loader,
+/// which also allocates and first-touches its output every batch.
+pub fn time_memcpy_fresh(
+    label: &str,
+    bytes_per_sample: u64,
+    batch: usize,
+    samples: u64,
+) -> BenchResult {
+    let n = (bytes_per_sample as usize / 4) * batch;
+    let src: Vec<f32> = (0..n).map(|i| (i * 31 % 251) as f32 / 255.0).collect();
+    let copies = (samples as usize).div_ceil(batch.max(1)).max(1);
+    let t0 = Instant::now();
+    let mut checksum = 0f32;
+    for _ in 0..copies {
+        let mut dst: Vec<f32> = Vec::with_capacity(n);
+        dst.extend_from_slice(std::hint::black_box(&src));
+        checksum += dst[n / 2];
+        std::hint::black_box(dst);
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    std::hint::black_box(checksum);
+    let samples = (copies * batch) as u64;
+    BenchResult {
+        label: label.to_string(),
+        threads: 1,
+        samples,
+        seconds,
+        samples_per_s: samples as f64 / seconds.max(1e-9),
+        bytes_per_sample,
+    }
+}

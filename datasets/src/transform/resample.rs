@@ -225,6 +225,17 @@ pub(crate) fn resize_into(
 
 /// Rows `[y0, y1)` of `src` resampled horizontally into `out` (packed, `hk.out_size` wide).
 fn horizontal_pass(src: RgbView<'_>, y0: usize, y1: usize, hk: &Coeffs, out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of the `target_feature`.
+        unsafe { simd::horizontal_pass_avx2(src, y0, y1, hk, out) };
+        return;
+    }
+    horizontal_pass_scalar(src, y0, y1, hk, out);
+}
+
+/// [`horizontal_pass`] in plain Rust (the reference the SIMD version is tested against).
+fn horizontal_pass_scalar(src: RgbView<'_>, y0: usize, y1: usize, hk: &Coeffs, out: &mut [u8]) {
     let out_w = hk.out_size;
     let half = 1i32 << (PRECISION_BITS - 1);
     for (row_out, y) in out.chunks_exact_mut(out_w * 3).zip(y0..y1) {
@@ -248,6 +259,17 @@ fn horizontal_pass(src: RgbView<'_>, y0: usize, y1: usize, hk: &Coeffs, out: &mu
 
 /// `src` (whose row 0 is input row `row_offset`) resampled vertically into `out` (packed).
 fn vertical_pass(src: RgbView<'_>, row_offset: usize, vk: &Coeffs, out: &mut [u8]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above), the only requirement of the `target_feature`.
+        unsafe { simd::vertical_pass_avx2(src, row_offset, vk, out) };
+        return;
+    }
+    vertical_pass_scalar(src, row_offset, vk, out);
+}
+
+/// [`vertical_pass`] in plain Rust (the reference the SIMD version is tested against).
+fn vertical_pass_scalar(src: RgbView<'_>, row_offset: usize, vk: &Coeffs, out: &mut [u8]) {
     let w3 = src.width * 3;
     let mut acc = vec![0i32; w3];
     for (yy, row_out) in out.chunks_exact_mut(w3).enumerate() {
@@ -298,6 +320,134 @@ fn vertical_row<const N: usize>(rows: [&[u8]; N], k: &[i32], out: &mut [u8]) {
     }
 }
 
+/// AVX2 versions of the two passes: the same integer sums as the scalar code (`i32` products of `u8` pixels and
+/// the fixed-point weights, added in the same order from the same `2^21` start, then `>> 22` and clamped to
+/// `0..=255`), only several pixels at a time. Integer addition is exact, so the results are bit-identical.
+///
+/// Why hand-written: the workspace builds this crate at opt-level 1, where LLVM does not auto-vectorise, and the
+/// horizontal pass (interleaved RGB, a variable number of taps) does not auto-vectorise well even at opt-level 3.
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use std::arch::x86_64::*;
+
+    use super::{Coeffs, PRECISION_BITS, RgbView, clip8};
+
+    /// `clamp(v >> 22, 0, 255)` of 16 lanes (`lo` = lanes 0..8, `hi` = lanes 8..16) as 16 bytes.
+    ///
+    /// `packs_epi32` saturates to `i16`, `packus_epi16` then to `0..=255`: together exactly the clamp.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn clip16(lo: __m256i, hi: __m256i) -> __m128i {
+        let lo = _mm256_srai_epi32::<{ PRECISION_BITS as i32 }>(lo);
+        let hi = _mm256_srai_epi32::<{ PRECISION_BITS as i32 }>(hi);
+        // In-lane pack: [lo0..3, hi0..3 | lo4..7, hi4..7] as i16; reorder the 64-bit quarters to lo, hi.
+        let p = _mm256_packs_epi32(lo, hi);
+        let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(p);
+        _mm_packus_epi16(_mm256_castsi256_si128(p), _mm256_extracti128_si256::<1>(p))
+    }
+
+    /// `out[x] = clip8(2^21 + Σ_j rows[j][x]·k[j])` for every `x` (each row at least `out.len()` long).
+    #[target_feature(enable = "avx2")]
+    fn taps_rows(rows: &[&[u8]], k: &[i32], out: &mut [u8]) {
+        let len = out.len();
+        let half = 1i32 << (PRECISION_BITS - 1);
+        let mut x = 0;
+        while x + 16 <= len {
+            let mut lo = _mm256_set1_epi32(half);
+            let mut hi = lo;
+            for (r, &w) in rows.iter().zip(k) {
+                let px = &r[x..x + 16];
+                // SAFETY: `px` holds 16 readable bytes; the loads are unaligned.
+                let v = unsafe { _mm_loadu_si128(px.as_ptr().cast()) };
+                let wv = _mm256_set1_epi32(w);
+                lo = _mm256_add_epi32(lo, _mm256_mullo_epi32(_mm256_cvtepu8_epi32(v), wv));
+                hi = _mm256_add_epi32(
+                    hi,
+                    _mm256_mullo_epi32(_mm256_cvtepu8_epi32(_mm_srli_si128::<8>(v)), wv),
+                );
+            }
+            let o = &mut out[x..x + 16];
+            // SAFETY: `o` holds 16 writable bytes; the store is unaligned.
+            unsafe { _mm_storeu_si128(o.as_mut_ptr().cast(), clip16(lo, hi)) };
+            x += 16;
+        }
+        for (xi, o) in out.iter_mut().enumerate().skip(x) {
+            let mut a = half;
+            for (r, &w) in rows.iter().zip(k) {
+                a += i32::from(r[xi]) * w;
+            }
+            *o = clip8(a);
+        }
+    }
+
+    /// The vertical pass of [`super::vertical_pass_scalar`], 16 bytes of a row at a time.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn vertical_pass_avx2(
+        src: RgbView<'_>,
+        row_offset: usize,
+        vk: &Coeffs,
+        out: &mut [u8],
+    ) {
+        let w3 = src.width * 3;
+        let mut rows: Vec<&[u8]> = Vec::with_capacity(vk.ksize);
+        for (yy, row_out) in out.chunks_exact_mut(w3).enumerate() {
+            let (ymin, n) = vk.bounds[yy];
+            let k = &vk.weights[yy * vk.ksize..yy * vk.ksize + n];
+            rows.clear();
+            rows.extend((0..n).map(|j| src.row(ymin + j - row_offset)));
+            taps_rows(&rows, k, row_out);
+        }
+    }
+
+    /// The horizontal pass of [`super::horizontal_pass_scalar`], one output pixel's three channels (plus one
+    /// ignored lane) at a time, two output pixels per 256-bit register.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn horizontal_pass_avx2(
+        src: RgbView<'_>,
+        y0: usize,
+        y1: usize,
+        hk: &Coeffs,
+        out: &mut [u8],
+    ) {
+        let out_w = hk.out_size;
+        let half = 1i32 << (PRECISION_BITS - 1);
+        for (row_out, y) in out.chunks_exact_mut(out_w * 3).zip(y0..y1) {
+            let start = y * src.stride;
+            // A 4-byte load at pixel x reads byte 3x + 3, past the row: fine while it stays inside `src.data`.
+            let row4 = &src.data[start..];
+            let row = src.row(y);
+            for (xx, px) in row_out.chunks_exact_mut(3).enumerate() {
+                let (xmin, n) = hk.bounds[xx];
+                let k = &hk.weights[xx * hk.ksize..xx * hk.ksize + n];
+                if 3 * (xmin + n) + 1 > row4.len() {
+                    // The last pixel of the buffer: no byte after it to over-read.
+                    let taps = &row[xmin * 3..(xmin + n) * 3];
+                    let (mut r, mut g, mut b) = (half, half, half);
+                    for (p, &w) in taps.chunks_exact(3).zip(k) {
+                        r += i32::from(p[0]) * w;
+                        g += i32::from(p[1]) * w;
+                        b += i32::from(p[2]) * w;
+                    }
+                    px.copy_from_slice(&[clip8(r), clip8(g), clip8(b)]);
+                    continue;
+                }
+                let taps = &row4[xmin * 3..(xmin + n) * 3 + 1];
+                let mut acc = _mm_set1_epi32(half);
+                for (j, &w) in k.iter().enumerate() {
+                    let p = &taps[3 * j..3 * j + 4];
+                    let v = u32::from_le_bytes([p[0], p[1], p[2], p[3]]);
+                    let v = _mm_cvtepu8_epi32(_mm_cvtsi32_si128(v as i32));
+                    acc = _mm_add_epi32(acc, _mm_mullo_epi32(v, _mm_set1_epi32(w)));
+                }
+                let acc = _mm_srai_epi32::<{ PRECISION_BITS as i32 }>(acc);
+                let b = _mm_packus_epi16(_mm_packs_epi32(acc, acc), _mm_setzero_si128());
+                let v = (_mm_cvtsi128_si32(b) as u32).to_le_bytes();
+                px.copy_from_slice(&v[..3]);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -314,6 +464,34 @@ mod tests {
                     (s - (1 << PRECISION_BITS)).abs() <= c.ksize as i32,
                     "{i}->{o} sample {xx}: {s}"
                 );
+            }
+        }
+    }
+
+    /// The dispatched passes (AVX2 where the CPU has it) against the scalar reference, on windows of a noisy
+    /// image (odd strides, the last pixel of the buffer) and on up- and downscales.
+    #[test]
+    fn dispatched_passes_match_scalar() {
+        let (w, h) = (131usize, 97usize);
+        let data: Vec<u8> = (0..w * h * 3)
+            .map(|i| ((i as u64 * 2_654_435_761) >> 13) as u8)
+            .collect();
+        let full = RgbView::packed(&data, w, h).unwrap();
+        for (x, y, ww, wh) in [(0, 0, w, h), (3, 5, 128, 90), (w - 40, h - 33, 40, 33)] {
+            let src = full.window(x, y, ww, wh).unwrap();
+            for (ow, oh) in [(64, 48), (17, 9), (200, 150), (ww, 31), (45, wh)] {
+                let hk = Coeffs::new(ww, ow);
+                let mut a = vec![0u8; ow * wh * 3];
+                let mut b = a.clone();
+                horizontal_pass(src, 0, wh, &hk, &mut a);
+                horizontal_pass_scalar(src, 0, wh, &hk, &mut b);
+                assert_eq!(a, b, "horizontal {ww}x{wh} -> {ow} at ({x}, {y})");
+                let vk = Coeffs::new(wh, oh);
+                let mut a = vec![0u8; ww * oh * 3];
+                let mut b = a.clone();
+                vertical_pass(src, 0, &vk, &mut a);
+                vertical_pass_scalar(src, 0, &vk, &mut b);
+                assert_eq!(a, b, "vertical {ww}x{wh} -> {oh} at ({x}, {y})");
             }
         }
     }

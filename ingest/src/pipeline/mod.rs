@@ -1,0 +1,665 @@
+//! The ingest pipeline: detect → discover → split → load and process in parallel → write in order → manifest.
+//!
+//! Why this shape:
+//! - **Deterministic bytes.** Units are discovered in sorted order and written strictly in that order, whatever
+//!   `--jobs` is: `jobs` rayon workers take units from a shared counter and park their results in a reorder
+//!   buffer; the writer (the calling thread) takes them by index. The buffer holds at most `4 × jobs` units, so
+//!   memory stays bounded however large the input is.
+//! - **Kill safety.** Shards are written as `*.arrow.tmp` and renamed; `progress.json` is rewritten after each
+//!   shard; `manifest.json` is written last. A folder without a manifest is unfinished and every reader refuses it.
+//! - **Resume.** `--resume` re-verifies the shards listed in `progress.json` by sha256 and continues after the last
+//!   good one; since the writer is deterministic the result is byte-identical to an uninterrupted run.
+//! - **Job arrays.** `--shard-of i/n` takes the contiguous block `i` of `n` of the units, so `avdc-data merge`
+//!   of the parts in order lists the same videos in the same order as one run.
+//! - **Bad input is data, not a crash.** A reader or the frame check rejects a video with a reason naming the file;
+//!   rejects go to the manifest and to the exit code; `--strict` stops at the first instead.
+
+pub mod process;
+pub mod state;
+mod write;
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Condvar, Mutex};
+
+use avdc_datasets::manifest::{
+    MANIFEST_FILE, MANIFEST_FORMAT, Manifest, PartInfo, is_plain_file_name,
+};
+use avdc_datasets::schema::{SCHEMA_VERSION, expected_fingerprint};
+use avdc_datasets::shard::{
+    DEFAULT_SHARD_BYTES, SHARD_SUFFIX, ShardReader, ShardWriter, ShardWriterOptions, TMP_SUFFIX,
+    VideoMeta, file_sha256, stats_of,
+};
+use avdc_datasets::{ShardEntry, ShardError};
+use sha2::{Digest, Sha256};
+
+pub use process::{CodecChoice, FrameOptions, Processed, process_video};
+pub use state::{
+    PROGRESS_FILE, Progress, ShardDone, parse_shard_of, part_range, shard_of_from_env,
+};
+
+use crate::registry::{self, ReaderOptions};
+use crate::source::{Reject, SourceReader, Unit, Warning};
+
+/// Tool version recorded in manifests.
+pub const TOOL_VERSION: &str = env!("CARGO_PKG_VERSION");
+/// Lock file inside the output folder (held with an OS file lock, released when the process dies).
+pub const LOCK_FILE: &str = ".avdc.lock";
+
+/// Everything an ingest run needs.
+#[derive(Debug, Clone)]
+pub struct IngestConfig {
+    /// Input folders or files.
+    pub inputs: Vec<PathBuf>,
+    /// Output dataset folder.
+    pub out: PathBuf,
+    /// `--format` (None: auto-detect per input).
+    pub format: Option<String>,
+    /// Worker threads.
+    pub jobs: usize,
+    /// `--resume`.
+    pub resume: bool,
+    /// `--shard-of i/n`.
+    pub shard_of: Option<(u32, u32)>,
+    /// `--strict`.
+    pub strict: bool,
+    /// Frame geometry and codec.
+    pub frames: FrameOptions,
+    /// Target shard size in bytes.
+    pub shard_bytes: u64,
+    /// Options handed to reader constructors.
+    pub reader: ReaderOptions,
+    /// No progress output.
+    pub quiet: bool,
+    /// Testing aid: stop (as if killed) right after this many shards of this run are complete.
+    pub stop_after_shards: Option<usize>,
+}
+
+impl IngestConfig {
+    /// A configuration with defaults for everything but inputs and output.
+    pub fn new(inputs: Vec<PathBuf>, out: PathBuf) -> IngestConfig {
+        IngestConfig {
+            inputs,
+            out,
+            format: None,
+            jobs: 1,
+            resume: false,
+            shard_of: None,
+            strict: false,
+            frames: FrameOptions::default(),
+            shard_bytes: DEFAULT_SHARD_BYTES,
+            reader: ReaderOptions::default(),
+            quiet: true,
+            stop_after_shards: None,
+        }
+    }
+}
+
+/// Errors that stop an ingest run.
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    /// Bad options (exit code 2).
+    #[error("{0}")]
+    Usage(String),
+    /// Another run holds the output folder (exit code 3).
+    #[error("{}: locked by another avdc-ingest run", .0.display())]
+    Locked(PathBuf),
+    /// A file operation failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// No reader recognises an input.
+    #[error("{}: no reader recognises this input (formats: {}); pass --format", .0.display(), registry::names().join(", "))]
+    Undetected(PathBuf),
+    /// A reader could not be constructed.
+    #[error("reader `{name}`: {reason}")]
+    Reader {
+        /// Reader name.
+        name: String,
+        /// Why.
+        reason: String,
+    },
+    /// The output folder is in a state this run must not touch.
+    #[error("{}: {reason}", path.display())]
+    Output {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// `--strict` and an input was rejected.
+    #[error("--strict: stopped at the first rejected input: {}: {}", .0.path, .0.reason)]
+    Strict(Reject),
+    /// The shard writer failed.
+    #[error(transparent)]
+    Shard(#[from] ShardError),
+    /// Writing the manifest or its companions failed.
+    #[error(transparent)]
+    Manifest(#[from] avdc_datasets::manifest::ManifestError),
+    /// The run stopped on request (`stop_after_shards`), leaving an unfinished folder.
+    #[error("stopped after {0} shards (unfinished; continue with --resume)")]
+    Stopped(usize),
+}
+
+/// What a finished run did.
+#[derive(Debug, Clone)]
+pub struct IngestReport {
+    /// The manifest written.
+    pub manifest: Manifest,
+    /// Shards kept from a previous run by `--resume`.
+    pub resumed_shards: usize,
+    /// Readers used, per input.
+    pub formats: Vec<(PathBuf, Vec<String>)>,
+}
+
+impl IngestReport {
+    /// Whether anything was rejected.
+    pub fn has_rejects(&self) -> bool {
+        !self.manifest.rejects.is_empty()
+    }
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> IngestError + '_ {
+    move |source| IngestError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Checks options that do not depend on the input.
+pub fn validate(cfg: &IngestConfig) -> Result<(), IngestError> {
+    let usage = |m: String| Err(IngestError::Usage(m));
+    if cfg.inputs.is_empty() {
+        return usage("no INPUT given".into());
+    }
+    if cfg.jobs == 0 {
+        return usage("--jobs must be at least 1".into());
+    }
+    for (flag, v) in [
+        ("--resize", cfg.frames.resize),
+        ("--center-crop", cfg.frames.center_crop),
+    ] {
+        if let Some((w, h)) = v {
+            avdc_datasets::codec::check_size(w, h)
+                .map_err(|e| IngestError::Usage(format!("{flag} {w}x{h}: {e}")))?;
+        }
+    }
+    if !(1..=100).contains(&cfg.frames.jpeg_quality) {
+        return usage(format!(
+            "--jpeg-quality {} is not in 1..=100",
+            cfg.frames.jpeg_quality
+        ));
+    }
+    if cfg.shard_bytes < 1024 {
+        return usage(format!(
+            "--shard-size {} is below 1024 bytes",
+            cfg.shard_bytes
+        ));
+    }
+    if let Some(f) = &cfg.format
+        && registry::find(f).is_none()
+    {
+        return usage(format!(
+            "--format {f}: unknown (known: {})",
+            registry::names().join(", ")
+        ));
+    }
+    Ok(())
+}
+
+/// Parses `WxH` (e.g. `128x128`).
+pub fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("`{s}` is not WxH"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|_| format!("`{v}` in `{s}` is not a pixel count"))
+    };
+    Ok((p(w)?, p(h)?))
+}
+
+type Readers = Vec<(usize, Box<dyn SourceReader>)>;
+
+/// Resolves the readers of every input: `--format`, or every matching specific reader, or the first generic one.
+fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
+    let mut out = Vec::with_capacity(cfg.inputs.len());
+    for input in &cfg.inputs {
+        if !input.exists() {
+            return Err(IngestError::Usage(format!(
+                "{}: input does not exist",
+                input.display()
+            )));
+        }
+        let construct = |i: usize| -> Result<Box<dyn SourceReader>, IngestError> {
+            let e = &registry::READERS[i];
+            (e.construct)(&cfg.reader).map_err(|reason| IngestError::Reader {
+                name: e.name.into(),
+                reason,
+            })
+        };
+        let mut readers: Readers = Vec::new();
+        if let Some(f) = &cfg.format {
+            let i = registry::READERS
+                .iter()
+                .position(|e| e.name == f)
+                .ok_or_else(|| IngestError::Usage(format!("--format {f}")))?;
+            readers.push((i, construct(i)?));
+        } else {
+            for generic in [false, true] {
+                for (i, e) in registry::READERS
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, e)| e.generic == generic)
+                {
+                    // A reader that cannot be built (e.g. ffmpeg missing) cannot claim an input.
+                    if let Ok(r) = (e.construct)(&cfg.reader)
+                        && r.detect(input)
+                    {
+                        readers.push((i, r));
+                        if generic {
+                            break;
+                        }
+                    }
+                }
+                if !readers.is_empty() {
+                    break;
+                }
+            }
+        }
+        if readers.is_empty() {
+            return Err(IngestError::Undetected(input.clone()));
+        }
+        out.push(readers);
+    }
+    Ok(out)
+}
+
+/// The configuration as recorded in the manifest (and digested for resume): everything that shapes the output.
+fn recorded_config(cfg: &IngestConfig, formats: &[(PathBuf, Vec<String>)]) -> serde_json::Value {
+    serde_json::json!({
+        "inputs": formats.iter().map(|(p, f)| serde_json::json!({"path": p.display().to_string(), "formats": f})).collect::<Vec<_>>(),
+        "frames": cfg.frames,
+        "shard_bytes": cfg.shard_bytes,
+        "shard_of": cfg.shard_of.map(|(i, n)| format!("{i}/{n}")),
+        "fps": cfg.reader.fps,
+        "captions": cfg.reader.captions.as_ref().map(|p| p.display().to_string()),
+    })
+}
+
+fn digest(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+/// The result of loading and processing one unit.
+struct UnitResult {
+    videos: Vec<Processed>,
+    rejects: Vec<Reject>,
+    warnings: Vec<Warning>,
+}
+
+fn run_unit(reader: &dyn SourceReader, unit: &Unit, frames: &FrameOptions) -> UnitResult {
+    let loaded = reader.load(unit);
+    let mut res = UnitResult {
+        videos: Vec::new(),
+        rejects: loaded.rejects,
+        warnings: loaded.warnings,
+    };
+    for rec in loaded.videos {
+        match process_video(rec, frames) {
+            Ok(p) => {
+                res.warnings.extend(p.warnings.iter().cloned());
+                res.videos.push(p);
+            }
+            Err(r) => res.rejects.push(r),
+        }
+    }
+    res
+}
+
+/// Reorder buffer shared by the workers and the writer.
+struct Reorder {
+    slots: Mutex<BTreeMap<usize, UnitResult>>,
+    ready: Condvar,
+    /// Index of the next unit the writer will take (workers wait while `i >= taken + window`).
+    taken: Mutex<usize>,
+    room: Condvar,
+    abort: AtomicBool,
+}
+
+/// Prepares the output folder: lock, refuse foreign states, and return the resume record (if resuming).
+fn prepare_out(cfg: &IngestConfig) -> Result<(File, Option<Progress>), IngestError> {
+    let out = &cfg.out;
+    fs::create_dir_all(out).map_err(io_err(out))?;
+    let lock_path = out.join(LOCK_FILE);
+    let lock = File::options()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(io_err(&lock_path))?;
+    match lock.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => return Err(IngestError::Locked(out.clone())),
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(IngestError::Io {
+                path: lock_path,
+                source: e,
+            });
+        }
+    }
+    if out.join(MANIFEST_FILE).exists() {
+        return Err(IngestError::Output {
+            path: out.clone(),
+            reason: "already holds a complete dataset (manifest.json); choose another --out or remove it".into(),
+        });
+    }
+    let names: Vec<String> = fs::read_dir(out)
+        .map_err(io_err(out))?
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    let ours = |n: &str| {
+        n.ends_with(SHARD_SUFFIX)
+            || n.ends_with(TMP_SUFFIX)
+            || n == PROGRESS_FILE
+            || n.ends_with(".tmp")
+    };
+    let leftovers: Vec<&String> = names.iter().filter(|n| n.as_str() != LOCK_FILE).collect();
+    if !cfg.resume {
+        if let Some(n) = leftovers.first() {
+            return Err(IngestError::Output {
+                path: out.clone(),
+                reason: format!(
+                    "is not empty (holds `{n}`); pass --resume to continue an unfinished ingest, or use an empty folder"
+                ),
+            });
+        }
+        return Ok((lock, None));
+    }
+    if let Some(n) = leftovers.iter().find(|n| !ours(n)) {
+        return Err(IngestError::Output {
+            path: out.clone(),
+            reason: format!("holds `{n}`, which avdc-ingest did not write"),
+        });
+    }
+    // Temporary files of a killed run are never complete: remove them.
+    for n in names.iter().filter(|n| n.ends_with(".tmp")) {
+        let p = out.join(n);
+        fs::remove_file(&p).map_err(io_err(&p))?;
+    }
+    let progress = Progress::read(out).map_err(|reason| IngestError::Output {
+        path: out.clone(),
+        reason,
+    })?;
+    Ok((lock, progress))
+}
+
+/// Keeps the longest prefix of `progress.shards` whose files verify by size and sha256; removes other shard files.
+fn verified_prefix(out: &Path, progress: &mut Progress) -> Result<(), IngestError> {
+    let mut keep = 0;
+    for done in &progress.shards {
+        let path = out.join(&done.entry.file);
+        let ok = is_plain_file_name(&done.entry.file)
+            && matches!(file_sha256(&path), Ok((sha, bytes)) if sha == done.entry.sha256 && bytes == done.entry.bytes);
+        if !ok {
+            break;
+        }
+        keep += 1;
+    }
+    progress.shards.truncate(keep);
+    let kept: Vec<&str> = progress
+        .shards
+        .iter()
+        .map(|d| d.entry.file.as_str())
+        .collect();
+    for e in fs::read_dir(out).map_err(io_err(out))?.flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        if n.ends_with(SHARD_SUFFIX) && !kept.contains(&n.as_str()) {
+            fs::remove_file(e.path()).map_err(io_err(&e.path()))?;
+        }
+    }
+    let (r, w) = progress
+        .shards
+        .last()
+        .map_or((0, 0), |d| (d.rejects, d.warnings));
+    progress.rejects.truncate(r);
+    progress.warnings.truncate(w);
+    Ok(())
+}
+
+/// Runs an ingest. Rejected inputs do not make it fail: they are in the report's manifest.
+pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
+    validate(cfg)?;
+    let readers = resolve_readers(cfg)?;
+    let formats: Vec<(PathBuf, Vec<String>)> = cfg
+        .inputs
+        .iter()
+        .zip(&readers)
+        .map(|(p, rs)| {
+            (
+                p.clone(),
+                rs.iter()
+                    .map(|(i, _)| registry::READERS[*i].name.to_string())
+                    .collect(),
+            )
+        })
+        .collect();
+
+    // Discovery, in input order then reader order then key order.
+    let mut units: Vec<(&dyn SourceReader, Unit)> = Vec::new();
+    let mut discovery_rejects = Vec::new();
+    for (input, rs) in cfg.inputs.iter().zip(&readers) {
+        for (_, r) in rs {
+            let (us, rej) = r.discover(input);
+            discovery_rejects.extend(rej);
+            units.extend(us.into_iter().map(|u| (r.as_ref(), u)));
+        }
+    }
+    let range = part_range(units.len(), cfg.shard_of);
+    let units = &units[range];
+    if cfg.strict
+        && let Some(r) = discovery_rejects.first()
+    {
+        return Err(IngestError::Strict(r.clone()));
+    }
+
+    let config = recorded_config(cfg, &formats);
+    let config_digest = digest(config.to_string().as_bytes());
+    let keys: Vec<&str> = units.iter().map(|(_, u)| u.key.as_str()).collect();
+    let units_digest = digest(keys.join("\n").as_bytes());
+
+    let (_lock, previous) = prepare_out(cfg)?;
+    let mut progress = match previous {
+        Some(mut p) => {
+            if p.config_digest != config_digest || p.units_digest != units_digest {
+                return Err(IngestError::Output {
+                    path: cfg.out.clone(),
+                    reason: "--resume: the unfinished ingest here used other inputs or options; use the same command".into(),
+                });
+            }
+            verified_prefix(&cfg.out, &mut p)?;
+            if p.shards.is_empty() {
+                p.rejects = discovery_rejects.clone();
+                p.warnings.clear();
+            }
+            p
+        }
+        None => {
+            // Shard files without a progress record cannot be trusted: start over.
+            verified_prefix(
+                &cfg.out,
+                &mut Progress {
+                    config_digest: String::new(),
+                    units_digest: String::new(),
+                    shards: vec![],
+                    rejects: vec![],
+                    warnings: vec![],
+                },
+            )?;
+            Progress {
+                config_digest,
+                units_digest,
+                shards: vec![],
+                rejects: discovery_rejects,
+                warnings: vec![],
+            }
+        }
+    };
+    let resumed_shards = progress.shards.len();
+    let (start_unit, skip_videos) = progress
+        .shards
+        .last()
+        .map_or((0, 0), |d| (d.next_unit, d.next_video));
+
+    // Metadata of what is already written (for stats and duplicate ids).
+    let mut metas: Vec<VideoMeta> = Vec::new();
+    for d in &progress.shards {
+        metas.extend(ShardReader::open(&cfg.out.join(&d.entry.file))?.all_meta()?);
+    }
+    let mut seen: HashMap<String, usize> = metas
+        .iter()
+        .enumerate()
+        .map(|(i, m)| (m.video_id.clone(), i))
+        .collect();
+
+    let last = progress.shards.last().map(|d| &d.entry);
+    let mut writer = ShardWriter::new(
+        &cfg.out,
+        ShardWriterOptions {
+            target_bytes: cfg.shard_bytes,
+            prefix: "shard".into(),
+            first_shard: progress.shards.len(),
+            first_global_index: last.map_or(0, |e| e.first_global_index + e.rows),
+        },
+    );
+
+    let total = units.len();
+    let window = 4 * cfg.jobs;
+    let reorder = Reorder {
+        slots: Mutex::new(BTreeMap::new()),
+        ready: Condvar::new(),
+        taken: Mutex::new(start_unit),
+        room: Condvar::new(),
+        abort: AtomicBool::new(false),
+    };
+    let next = AtomicUsize::new(start_unit);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.jobs)
+        .thread_name(|i| format!("avdc-ingest-{i}"))
+        .build()
+        .map_err(|e| IngestError::Usage(format!("--jobs {}: {e}", cfg.jobs)))?;
+    let mut reporter = state::Reporter::new(total as u64, cfg.quiet);
+    let mut new_shards = 0usize;
+
+    let result: Result<(), IngestError> = pool.in_place_scope(|scope| {
+        for _ in 0..cfg.jobs {
+            scope.spawn(|_| {
+                loop {
+                    if reorder.abort.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= total {
+                        break;
+                    }
+                    {
+                        let mut taken = reorder.taken.lock().unwrap_or_else(|p| p.into_inner());
+                        while i >= *taken + window && !reorder.abort.load(Ordering::Relaxed) {
+                            taken = reorder.room.wait(taken).unwrap_or_else(|p| p.into_inner());
+                        }
+                    }
+                    let (reader, unit) = &units[i];
+                    let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        run_unit(*reader, unit, &cfg.frames)
+                    }))
+                    .unwrap_or_else(|panic| {
+                        let msg = panic
+                            .downcast_ref::<String>()
+                            .cloned()
+                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                            .unwrap_or_default();
+                        UnitResult {
+                            videos: vec![],
+                            rejects: vec![Reject {
+                                path: unit.key.clone(),
+                                reason: format!("reader `{}` panicked: {msg}", reader.name()),
+                            }],
+                            warnings: vec![],
+                        }
+                    });
+                    reorder
+                        .slots
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .insert(i, res);
+                    reorder.ready.notify_all();
+                }
+            });
+        }
+        let outcome = write::write_in_order(
+            cfg,
+            units.len(),
+            start_unit,
+            skip_videos,
+            &reorder,
+            &mut writer,
+            &mut progress,
+            &mut metas,
+            &mut seen,
+            &mut reporter,
+            &mut new_shards,
+        );
+        reorder.abort.store(true, Ordering::SeqCst);
+        reorder.room.notify_all();
+        outcome
+    });
+    reporter.finish();
+    result?;
+
+    if let Some(entry) = writer.finish()? {
+        progress.shards.push(ShardDone {
+            entry,
+            next_unit: total,
+            next_video: 0,
+            rejects: progress.rejects.len(),
+            warnings: progress.warnings.len(),
+        });
+        progress.write(&cfg.out)?;
+    }
+    let shards: Vec<ShardEntry> = progress.shards.iter().map(|d| d.entry.clone()).collect();
+    let manifest = Manifest {
+        format: MANIFEST_FORMAT.into(),
+        schema_version: SCHEMA_VERSION,
+        schema_fingerprint: expected_fingerprint(),
+        tool: "avdc-ingest".into(),
+        tool_version: TOOL_VERSION.into(),
+        config,
+        part: cfg.shard_of.map(|(index, count)| PartInfo { index, count }),
+        videos: shards.iter().map(|s| s.rows).sum(),
+        frames: shards.iter().map(|s| s.frames).sum(),
+        shards,
+        rejects: progress.rejects.clone(),
+        warnings: progress.warnings.clone(),
+    };
+    let stats = stats_of(&metas, &manifest);
+    stats.write(&cfg.out)?;
+    stats.write_card(&manifest, &cfg.out)?;
+    manifest.write(&cfg.out)?;
+    let progress_path = cfg.out.join(PROGRESS_FILE);
+    if progress_path.exists() {
+        fs::remove_file(&progress_path).map_err(io_err(&progress_path))?;
+    }
+    Ok(IngestReport {
+        manifest,
+        resumed_shards,
+        formats,
+    })
+}

@@ -1,0 +1,77 @@
+//! `avdc-data`: inspect, export, verify and merge avdc datasets. One module per subcommand, so that new
+//! subcommands (`sample`, `embed-text`, `export-lerobot`, ...) are one file and one enum variant each.
+
+pub mod embed_text;
+pub mod export;
+pub mod export_lerobot;
+pub mod list;
+pub mod merge;
+pub mod sample;
+pub mod stats;
+pub mod verify;
+
+use crate::exit;
+
+/// Arguments of `avdc-data`.
+#[derive(Debug, clap::Parser)]
+#[command(name = "avdc-data", version, about = "Inspect, export, verify and merge avdc datasets", after_help = exit::HELP)]
+pub struct DataArgs {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Counts: videos, episodes, frames, videos per task/source/camera/resolution.
+    Stats(stats::StatsArgs),
+    /// One line per video: index, video_id, task, frames, width, height, source_path, camera.
+    List(list::ListArgs),
+    /// Write one video's frames as PNG files in frame order.
+    Export(export::ExportArgs),
+    /// Check checksums, schema and that every frame decodes.
+    Verify(verify::VerifyArgs),
+    /// Join the parts of a job-array ingest (`--shard-of`) into one dataset.
+    Merge(merge::MergeArgs),
+    /// Print (and with --out draw) the clips the loader would train on.
+    Sample(sample::SampleArgs),
+    /// Encode every distinct task text once with a frozen text encoder into the dataset's text cache.
+    EmbedText(embed_text::EmbedTextArgs),
+    /// Write the dataset as a LeRobot v3.0 dataset (needs ffmpeg).
+    ExportLerobot(export_lerobot::ExportLerobotArgs),
+}
+
+/// An error that maps to the "locked" exit code.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}: locked by another run")]
+pub struct Locked(pub String);
+
+/// Runs `avdc-data` with `argv` (program name first) and returns the exit code.
+pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
+    let args: DataArgs = match exit::parse(argv) {
+        Ok(a) => a,
+        Err(code) => return code,
+    };
+    let result = match &args.command {
+        Command::Stats(a) => stats::run(a),
+        Command::List(a) => list::run(a),
+        Command::Export(a) => export::run(a),
+        Command::Verify(a) => verify::run(a),
+        Command::Merge(a) => merge::run(a),
+        Command::Sample(a) => sample::run(a),
+        Command::EmbedText(a) => embed_text::run(a),
+        Command::ExportLerobot(a) => export_lerobot::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            exit::print_error("avdc-data", &e);
+            if e.downcast_ref::<Locked>().is_some() {
+                exit::LOCKED
+            } else {
+                exit::ERROR
+            }
+        }
+    }
+}

@@ -1,0 +1,413 @@
+//! End-to-end: `avdc-ingest` and `avdc-data` on the real sample data, run as binaries in temporary folders.
+
+mod ingest_support;
+
+use std::path::Path;
+
+use avdc_datasets::Dataset;
+use avdc_datasets::codec::decode_rgb8;
+use ingest_support::*;
+
+#[test]
+fn avdc_sample_counts_texts_numeric_order_and_actions() {
+    let input = shared_data("avdc-sample");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    let r = ingest(&input, &out, &[]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let videos = list(&out);
+    assert_eq!(videos.len(), 2);
+    let mw = &videos[0];
+    assert_eq!(
+        (
+            mw["task"].as_str(),
+            mw["camera"].as_str(),
+            mw["frames"].as_u64()
+        ),
+        (Some("assembly"), Some("corner"), Some(133))
+    );
+    assert_eq!(
+        (mw["width"].as_u64(), mw["height"].as_u64()),
+        (Some(320), Some(240))
+    );
+    let thor = &videos[1];
+    assert_eq!(
+        (
+            thor["task"].as_str(),
+            thor["frames"].as_u64(),
+            thor["width"].as_u64()
+        ),
+        (Some("Bread"), Some(23), Some(64))
+    );
+
+    // Export gives the frames in numeric order: file t is the source's `t.png` (`%02d`), byte for byte.
+    let export = tmp.path().join("export");
+    let r = run(
+        DATA,
+        &[&"export", &out, &"--video", &"0", &"--out", &export],
+        &[],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let src = input.join("metaworld/metaworld_dataset/assembly/corner/000");
+    for t in 0..133 {
+        let exported = std::fs::read(export.join(format!("{t:05}.png"))).unwrap();
+        let source = std::fs::read(src.join(format!("{t:02}.png"))).unwrap();
+        assert!(exported == source, "exported frame {t} is not {t:02}.png");
+    }
+    assert!(!export.join("00133.png").exists());
+
+    // Actions: list 0 of action.pkl, 132 steps of 4 values, as the pickle reader gives them.
+    let ds = Dataset::open(&out).unwrap();
+    let actions = ds
+        .row(0)
+        .unwrap()
+        .actions()
+        .unwrap()
+        .expect("assembly has actions");
+    let expected = avdc_pickle::load_action_lists(src.join("action.pkl"))
+        .unwrap()
+        .remove(0);
+    assert_eq!(actions.len(), 132);
+    assert_eq!(actions, expected);
+    assert!(ds.row(1).unwrap().actions().unwrap().is_none());
+
+    let stats: serde_json::Value =
+        serde_json::from_str(&run(DATA, &[&"stats", &out, &"--json"], &[]).stdout).unwrap();
+    assert_eq!(
+        (
+            stats["videos"].as_u64(),
+            stats["episodes"].as_u64(),
+            stats["frames"].as_u64()
+        ),
+        (Some(2), Some(2), Some(156))
+    );
+    assert_eq!(
+        stats["tasks"],
+        serde_json::json!({"Bread": 1, "assembly": 1})
+    );
+    let r = run(DATA, &[&"verify", &out], &[]);
+    assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+}
+
+#[test]
+fn metaworld_avdc_is_pixel_exact_and_counted() {
+    let input = shared_data("metaworld-avdc");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    let r = ingest(&input, &out, &["--jobs", "2"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let stats: serde_json::Value =
+        serde_json::from_str(&run(DATA, &[&"stats", &out, &"--json"], &[]).stdout).unwrap();
+    assert_eq!(stats["videos"], 66);
+    assert_eq!(stats["episodes"], 22);
+    assert_eq!(stats["frames"], 315);
+    let tasks = stats["tasks"].as_object().unwrap();
+    assert_eq!(tasks.len(), 11);
+    assert!(tasks.values().all(|v| v == 6), "{tasks:?}");
+    assert!(
+        tasks.contains_key("button press topdown") && tasks.contains_key("door open"),
+        "{tasks:?}"
+    );
+    assert_eq!(
+        stats["cameras"],
+        serde_json::json!({"corner": 22, "corner2": 22, "corner3": 22})
+    );
+    // stats.json written by ingest agrees with `avdc-data stats` (polars).
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("stats.json")).unwrap()).unwrap();
+    for k in [
+        "videos",
+        "episodes",
+        "frames",
+        "tasks",
+        "cameras",
+        "resolutions",
+    ] {
+        assert_eq!(written[k], stats[k], "stats.json `{k}`");
+    }
+    // Every frame decodes to exactly the source PNG's pixels.
+    let ds = Dataset::open(&out).unwrap();
+    for i in 0..ds.len() {
+        let m = ds.meta(i).unwrap();
+        let dir = input.join(&m.source_path);
+        for t in 0..m.num_frames as usize {
+            let src =
+                decode_rgb8(&std::fs::read(dir.join(format!("{t:02}.png"))).unwrap()).unwrap();
+            assert!(
+                ds.decode_frame(i, t).unwrap() == src,
+                "video {} frame {t} differs",
+                m.video_id
+            );
+        }
+    }
+}
+
+#[test]
+fn output_bytes_do_not_depend_on_jobs() {
+    let input = shared_data("metaworld-avdc-dense");
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("j1"), tmp.path().join("j2"));
+    // A small shard size makes several shards, so the order across shards is exercised too.
+    assert_eq!(
+        ingest(&input, &a, &["--jobs", "1", "--shard-size", "2M"]).code,
+        0
+    );
+    assert_eq!(
+        ingest(&input, &b, &["--jobs", "2", "--shard-size", "2M"]).code,
+        0
+    );
+    let (fa, fb) = (files(&a), files(&b));
+    assert!(
+        fa.keys().filter(|k| k.ends_with(".arrow")).count() > 1,
+        "{:?}",
+        fa.keys()
+    );
+    assert_eq!(fa.keys().collect::<Vec<_>>(), fb.keys().collect::<Vec<_>>());
+    for (k, v) in &fa {
+        assert!(v == &fb[k], "{k} differs between --jobs 1 and --jobs 2");
+    }
+    let stats: serde_json::Value = serde_json::from_slice(&fa["stats.json"]).unwrap();
+    assert_eq!(
+        (stats["videos"].as_u64(), stats["frames"].as_u64()),
+        (Some(11), Some(290))
+    );
+}
+
+#[test]
+fn raw_codec_and_geometry_options() {
+    let input = shared_data("avdc-sample");
+    let tmp = tempfile::tempdir().unwrap();
+    // raw: zero-decode frames, pixel-exact with the lossless source.
+    let raw = tmp.path().join("raw");
+    assert_eq!(ingest(&input, &raw, &["--codec", "raw"]).code, 0);
+    let ds = Dataset::open(&raw).unwrap();
+    assert_eq!(ds.codec_of(1).unwrap(), avdc_datasets::Codec::Raw);
+    let src = input.join("thor/thor_dataset/Bread/000/frames");
+    for t in 0..23 {
+        let expected =
+            decode_rgb8(&std::fs::read(src.join(format!("{t:02}.png"))).unwrap()).unwrap();
+        assert!(ds.decode_frame(1, t).unwrap() == expected, "raw frame {t}");
+        assert_eq!(ds.frame_bytes(1, t).unwrap().len(), 64 * 64 * 3);
+    }
+    // AVDC's Meta-World preprocessing: center crop then resize.
+    // (The 64x64 iTHOR frames are smaller than the crop and would be rejected: Meta-World only.)
+    let small = tmp.path().join("small");
+    assert_eq!(
+        ingest(
+            &input.join("metaworld"),
+            &small,
+            &[
+                "--center-crop",
+                "160x160",
+                "--resize",
+                "128x128",
+                "--codec",
+                "jpeg"
+            ]
+        )
+        .code,
+        0
+    );
+    let v = list(&small);
+    assert!(
+        v.iter().all(|x| x["width"] == 128 && x["height"] == 128),
+        "{v:?}"
+    );
+    let ds = Dataset::open(&small).unwrap();
+    assert_eq!(
+        ds.codec_of(0).unwrap(),
+        avdc_datasets::Codec::Jpeg { quality: 90 }
+    );
+    assert_eq!(ds.decode_frame(0, 132).unwrap().dimensions(), (128, 128));
+    let r = run(DATA, &[&"verify", &small], &[]);
+    assert_eq!(r.code, 0, "{}", r.stdout);
+}
+
+fn records(dir: &Path) -> Vec<avdc_datasets::VideoRecord> {
+    let ds = Dataset::open(dir).unwrap();
+    (0..ds.len())
+        .map(|i| ds.row(i).unwrap().to_record().unwrap())
+        .collect()
+}
+
+#[test]
+fn shard_of_parts_merge_into_the_whole() {
+    let input = shared_data("metaworld-avdc");
+    let tmp = tempfile::tempdir().unwrap();
+    let whole = tmp.path().join("whole");
+    assert_eq!(ingest(&input, &whole, &[]).code, 0);
+    let mut parts = Vec::new();
+    for i in 0..3 {
+        let p = tmp.path().join(format!("part{i}"));
+        let r = if i == 1 {
+            // Part 1 comes from the SLURM array variables instead of the flag.
+            run(
+                INGEST,
+                &[&input, &"--out", &p, &"-q"],
+                &[
+                    ("SLURM_ARRAY_TASK_ID", "1"),
+                    ("SLURM_ARRAY_TASK_COUNT", "3"),
+                ],
+            )
+        } else {
+            ingest(&input, &p, &["--shard-of", &format!("{i}/3")])
+        };
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        parts.push(p);
+    }
+    let sizes: Vec<usize> = parts.iter().map(|p| list(p).len()).collect();
+    assert_eq!(sizes, vec![22, 22, 22]);
+    // Parts given out of order are put back in part order.
+    let merged = tmp.path().join("merged");
+    let r = run(
+        DATA,
+        &[&"merge", &parts[2], &parts[0], &parts[1], &"--out", &merged],
+        &[],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert_eq!(list(&merged), list(&whole));
+    assert!(
+        records(&merged) == records(&whole),
+        "merged rows differ from the single run"
+    );
+    assert_eq!(run(DATA, &[&"verify", &merged], &[]).code, 0);
+    // A part missing: refused.
+    let r = run(
+        DATA,
+        &[
+            &"merge",
+            &parts[0],
+            &parts[2],
+            &"--out",
+            &tmp.path().join("m2"),
+        ],
+        &[],
+    );
+    assert_eq!(r.code, 1);
+    assert!(r.stderr.contains("part 1/3 is missing"), "{}", r.stderr);
+}
+
+#[test]
+fn resume_after_interruption_gives_the_same_bytes() {
+    let input = shared_data("metaworld-avdc");
+    let tmp = tempfile::tempdir().unwrap();
+    let full = tmp.path().join("full");
+    assert_eq!(ingest(&input, &full, &["--shard-size", "2M"]).code, 0);
+    let part = tmp.path().join("part");
+    let r = ingest(
+        &input,
+        &part,
+        &["--shard-size", "2M", "--stop-after-shards", "3"],
+    );
+    assert_eq!(r.code, 1, "{}", r.stderr);
+    assert!(!part.join("manifest.json").exists());
+    assert!(part.join("progress.json").exists());
+    assert!(
+        Dataset::open(&part).is_err(),
+        "an unfinished folder must not open"
+    );
+    // A half-written shard left by a kill: never taken for a shard, removed by --resume.
+    std::fs::write(part.join("shard-00003.arrow.tmp"), b"ARROW1 half").unwrap();
+    // Without --resume the folder is refused.
+    assert_eq!(ingest(&input, &part, &["--shard-size", "2M"]).code, 1);
+    // A different configuration is refused.
+    assert_eq!(
+        ingest(&input, &part, &["--shard-size", "3M", "--resume"]).code,
+        1
+    );
+    let r = ingest(
+        &input,
+        &part,
+        &["--shard-size", "2M", "--resume", "--jobs", "2"],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let (a, b) = (files(&full), files(&part));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (k, v) in &a {
+        assert!(v == &b[k], "{k} differs after resume");
+    }
+}
+
+#[test]
+fn kill_9_never_leaves_a_shard_a_reader_would_take() {
+    let input = shared_data("metaworld-avdc");
+    let tmp = tempfile::tempdir().unwrap();
+    let full = tmp.path().join("full");
+    assert_eq!(
+        ingest(&input, &full, &["--shard-size", "1M", "--jobs", "1"]).code,
+        0
+    );
+    for delay_ms in [30u64, 120, 300] {
+        let out = tmp.path().join(format!("killed{delay_ms}"));
+        let mut child = std::process::Command::new(INGEST)
+            .args([
+                input.as_os_str(),
+                "--out".as_ref(),
+                out.as_os_str(),
+                "-q".as_ref(),
+                "--shard-size".as_ref(),
+                "1M".as_ref(),
+                "--jobs".as_ref(),
+                "1".as_ref(),
+            ])
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay_ms));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        if !out.exists() {
+            // Killed before the folder was made: nothing to check but that a resume starts from scratch.
+            let r = ingest(
+                &input,
+                &out,
+                &["--shard-size", "1M", "--jobs", "1", "--resume"],
+            );
+            assert_eq!(r.code, 0, "{}", r.stderr);
+        }
+        // Whatever moment the kill hit: either the dataset is complete and verifies, or it has no manifest and
+        // every file under a shard name is a complete shard listed (with its sha256) in progress.json.
+        if out.join("manifest.json").exists() {
+            assert_eq!(run(DATA, &[&"verify", &out], &[]).code, 0);
+        } else {
+            assert!(Dataset::open(&out).is_err());
+            let progress: serde_json::Value = std::fs::read(out.join("progress.json"))
+                .map(|b| serde_json::from_slice(&b).unwrap())
+                .unwrap_or(serde_json::json!({"shards": []}));
+            let listed: Vec<(String, String)> = progress["shards"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| {
+                    (
+                        s["entry"]["file"].as_str().unwrap().to_string(),
+                        s["entry"]["sha256"].as_str().unwrap().to_string(),
+                    )
+                })
+                .collect();
+            for (name, _) in files(&out).iter().filter(|(n, _)| n.ends_with(".arrow")) {
+                assert!(
+                    avdc_datasets::ShardReader::open(&out.join(name)).is_ok(),
+                    "{name} is not a complete shard"
+                );
+                let (sha, _) = avdc_datasets::shard::file_sha256(&out.join(name)).unwrap();
+                // A shard renamed just before the kill may not be in progress.json yet; --resume redoes it.
+                if let Some((_, listed_sha)) = listed.iter().find(|(n, _)| n == name) {
+                    assert_eq!(&sha, listed_sha, "{name}");
+                }
+            }
+            let r = ingest(
+                &input,
+                &out,
+                &["--shard-size", "1M", "--jobs", "1", "--resume"],
+            );
+            assert_eq!(r.code, 0, "{}", r.stderr);
+        }
+        let (a, b) = (files(&full), files(&out));
+        for (k, v) in &a {
+            assert!(
+                b.get(k) == Some(v),
+                "{k} differs after kill at {delay_ms} ms and resume"
+            );
+        }
+    }
+}
