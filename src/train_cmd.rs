@@ -129,6 +129,30 @@ pub enum TrainSub {
         #[arg(long)]
         json: bool,
     },
+    /// Benchmark a preset on random data: training step, DDIM sample, peak RSS, checkpoint I/O (JSON).
+    Bench {
+        /// Preset file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Config overrides.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
+        /// Batch size.
+        #[arg(long, default_value_t = 1)]
+        batch: usize,
+        /// Timed training steps (after one warm-up step).
+        #[arg(long, default_value_t = 3)]
+        steps: usize,
+        /// DDIM steps of the timed sample.
+        #[arg(long, default_value_t = 10)]
+        sample_steps: usize,
+        /// Also time a checkpoint save and load.
+        #[arg(long)]
+        checkpoint_io: bool,
+        /// Device.
+        #[command(flatten)]
+        device: DeviceArg,
+    },
     /// Build a run folder from an original AVDC checkpoint (`model-N.pt`).
     ImportAvdc {
         /// The `.pt` file.
@@ -250,6 +274,27 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
                 } else {
                     print!("{}", d.to_text(*depth));
                 }
+                Ok(exit::OK)
+            }
+            Some(TrainSub::Bench {
+                config,
+                sets,
+                batch,
+                steps,
+                sample_steps,
+                checkpoint_io,
+                device,
+            }) => {
+                let cfg = avdc_train::trainer::RunConfig::load(config, sets)?;
+                let r = avdc_train::trainer::bench::bench(
+                    &cfg,
+                    *batch,
+                    *steps,
+                    *sample_steps,
+                    *checkpoint_io,
+                    &parse_device(&device.device)?,
+                )?;
+                println!("{}", serde_json::to_string_pretty(&r)?);
                 Ok(exit::OK)
             }
             Some(TrainSub::ImportAvdc {

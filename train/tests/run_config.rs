@@ -49,13 +49,21 @@ fn every_preset_loads_and_is_consistent() {
 #[test]
 fn inconsistent_settings_and_unknown_keys_are_named() {
     let p = preset("tiny-cpu");
-    let e = RunConfig::load(&p, &["data.sampler.frames=7".into()]).unwrap_err().to_string();
+    let e = RunConfig::load(&p, &["data.sampler.frames=7".into()])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("data.sampler.frames"), "{e}");
-    let e = RunConfig::load(&p, &["model.image_size=[64, 64]".into()]).unwrap_err().to_string();
+    let e = RunConfig::load(&p, &["model.image_size=[64, 64]".into()])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("data.preprocess"), "{e}");
-    let e = RunConfig::load(&p, &["train.stepz=3".into()]).unwrap_err().to_string();
+    let e = RunConfig::load(&p, &["train.stepz=3".into()])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("stepz"), "{e}");
-    let e = RunConfig::load(&p, &["text.random_width=256".into()]).unwrap_err().to_string();
+    let e = RunConfig::load(&p, &["text.random_width=256".into()])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("text.random_width"), "{e}");
 }
 
@@ -65,7 +73,11 @@ fn resume_allows_schedule_keys_and_refuses_shape_keys() {
     let saved = RunConfig::load(&p, &[]).unwrap();
     let run = PathBuf::from("runs/x");
     let longer = saved
-        .with_overrides(&["train.steps=5000".into(), "data.path=/elsewhere".into(), "sample.steps=20".into()])
+        .with_overrides(&[
+            "train.steps=5000".into(),
+            "data.path=/elsewhere".into(),
+            "sample.steps=20".into(),
+        ])
         .unwrap();
     saved.check_resume(&longer, &run).unwrap();
     for (set, key) in [

@@ -173,7 +173,7 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
             let step = latest_step(&run)?;
             let mut points = read_points(&evals_path)?;
             if step > 0
-                && (step % every == 0 || step == total)
+                && (step.is_multiple_of(every) || step == total)
                 && !points.iter().any(|p| p.step == step)
             {
                 let r = evaluate(&EvalOptions {

@@ -72,13 +72,19 @@ pub fn bench(
     let f = m.sample_per_seq - 1;
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
     let mut model = AvdcUnet::new(m, &ad, cfg.train.seed)?;
-    let params = model.param_infos().iter().map(|p| p.shape.iter().product::<usize>()).sum();
+    let params = model
+        .param_infos()
+        .iter()
+        .map(|p| p.shape.iter().product::<usize>())
+        .sum();
     let mut adam = Adam::new(AdamConfig {
         lr: cfg.train.lr,
         ..AdamConfig::default()
     });
     let mut rng = DiffusionRng::new(0);
-    let data = |shape: [usize; 4], dev: &Device| Tensor::<4>::random(shape, Distribution::Uniform(0.0, 1.0), dev);
+    let data = |shape: [usize; 4], dev: &Device| {
+        Tensor::<4>::random(shape, Distribution::Uniform(0.0, 1.0), dev)
+    };
     let mut ema = None;
     let mut times = Vec::new();
     for i in 0..=steps {
@@ -90,7 +96,9 @@ pub fn bench(
             &ad,
         );
         let t0 = Instant::now();
-        let loss = diffusion.training_loss(&model, x, xc, tokens, &mut rng)?.loss;
+        let loss = diffusion
+            .training_loss(&model, x, xc, tokens, &mut rng)?
+            .loss;
         let grads = backward(&loss, &model);
         let (updated, _) = adam.clip_and_step(model, grads)?;
         model = updated;
@@ -107,16 +115,33 @@ pub fn bench(
 
     let eval_model = model.valid();
     let xc = data([batch, 3, h, w], device);
-    let tokens = Tensor::<3>::random([batch, m.text_len.min(77), m.task_token_channels], Distribution::Normal(0.0, 1.0), device);
+    let tokens = Tensor::<3>::random(
+        [batch, m.text_len.min(77), m.task_token_channels],
+        Distribution::Normal(0.0, 1.0),
+        device,
+    );
     let t0 = Instant::now();
-    let out = diffusion.ddim_sample(&eval_model, [batch, 3 * f, h, w], xc, tokens, 0.0, sample_steps, 0.0, &mut rng, false)?;
+    let out = diffusion.ddim_sample(
+        &eval_model,
+        [batch, 3 * f, h, w],
+        xc,
+        tokens,
+        0.0,
+        sample_steps,
+        0.0,
+        &mut rng,
+        false,
+    )?;
     let _ = out.out.into_data();
     let sample_s = t0.elapsed().as_secs_f64();
 
     let (mut bytes, mut save_rate, mut load_rate) = (0u64, 0.0, 0.0);
     if checkpoint_io {
         let dir = std::env::temp_dir().join(format!("avdc-bench-{}", std::process::id()));
-        let io = |source| TrainError::Io { path: dir.clone(), source };
+        let io = |source| TrainError::Io {
+            path: dir.clone(),
+            source,
+        };
         let t0 = Instant::now();
         let files = [
             (state::MODEL_FILE, state::model_bytes(&model)?),
@@ -137,7 +162,13 @@ pub fn bench(
         let fresh = AvdcUnet::new(m, device, 1)?;
         let _loaded = state::load_model(fresh, &ck.files[state::MODEL_FILE], "bench model")?;
         let mut adam2 = Adam::new(AdamConfig::default());
-        state::load_optimizer(&mut adam2, &eval_model, &ck.files[state::OPTIMIZER_FILE], "bench optimizer", device)?;
+        state::load_optimizer(
+            &mut adam2,
+            &eval_model,
+            &ck.files[state::OPTIMIZER_FILE],
+            "bench optimizer",
+            device,
+        )?;
         load_rate = bytes as f64 / 1e6 / t0.elapsed().as_secs_f64();
         std::fs::remove_dir_all(&dir).map_err(io)?;
     }

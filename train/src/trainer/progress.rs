@@ -49,7 +49,7 @@ impl Progress {
                 b.set_position(pos);
                 b.set_message(msg.to_string());
             }
-            None if pos % self.every == 0 || pos == self.total => {
+            None if pos.is_multiple_of(self.every) || pos == self.total => {
                 let el = self.start.elapsed().as_secs_f64();
                 let done = pos.saturating_sub(self.start_pos) as f64;
                 let rate = if el > 0.0 { done / el } else { 0.0 };

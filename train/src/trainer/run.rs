@@ -357,13 +357,14 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 source,
             })?;
         progress.update(step, &format!("loss {loss_value:.4}"));
-        if step % cfg.train.save_every == 0 || step == target {
+        if step.is_multiple_of(cfg.train.save_every) || step == target {
             let s0 = Instant::now();
             checkpoint = Some(save(step, &model, &ema, &adam, cursor, &rng)?);
             save_secs = save_secs.max(s0.elapsed().as_secs_f64());
         }
-        let sample_now =
-            (cfg.train.sample_every > 0 && step % cfg.train.sample_every == 0) || step == target;
+        let sample_now = (cfg.train.sample_every > 0
+            && step.is_multiple_of(cfg.train.sample_every))
+            || step == target;
         if sample_now {
             let written = milestone::write_milestone(
                 &opts.run,
