@@ -64,6 +64,9 @@ pub struct IngestArgs {
     /// Captions file for the videos reader.
     #[arg(long)]
     pub captions: Option<PathBuf>,
+    /// Video files: scale down (keeping the aspect ratio) so the longer side is at most N pixels.
+    #[arg(long, value_name = "N")]
+    pub max_side: Option<u32>,
     /// No progress output.
     #[arg(long, short)]
     pub quiet: bool,
@@ -131,6 +134,7 @@ pub fn config(args: &IngestArgs) -> Result<IngestConfig, String> {
         resize: frames.resize,
         center_crop: frames.center_crop,
         jpeg_quality: (codec == Some(CodecChoice::Jpeg)).then_some(args.jpeg_quality),
+        max_side: args.max_side,
     };
     cfg.quiet = args.quiet;
     cfg.stop_after_shards = args.stop_after_shards;

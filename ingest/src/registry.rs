@@ -32,6 +32,8 @@ pub struct ReaderOptions {
     pub center_crop: Option<(u32, u32)>,
     /// `--codec jpeg --jpeg-quality Q`: decoding readers may encode decoded frames as JPEG at this quality.
     pub jpeg_quality: Option<u8>,
+    /// `--max-side N`: video decoders scale down so the longer side is at most N (aspect kept).
+    pub max_side: Option<u32>,
 }
 
 /// Builds a reader from the options; the error says why it cannot run (e.g. a missing program).
@@ -60,6 +62,7 @@ fn video_config(o: &ReaderOptions) -> VideoReaderConfig {
     VideoReaderConfig {
         transform: Transform {
             fps: o.fps.map(f64::from),
+            max_side: o.max_side,
             resize: o.resize,
             center_crop: o
                 .center_crop
