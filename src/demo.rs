@@ -108,6 +108,11 @@ fn eval_at(
     })?)
 }
 
+fn write_file(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    avdc_checkpoints::atomic::write_atomic(path, bytes)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 /// Runs the demo; returns the summary.
 pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     let device = parse_device(&a.device.device)?;
@@ -168,7 +173,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
         (get("mse_mean"), get("mse_stderr"))
     } else {
         let r = eval_at(&step0, &data, a.eval_samples, &device)?;
-        std::fs::write(&before_path, serde_json::to_string_pretty(&r)?)?;
+        write_file(&before_path, serde_json::to_string_pretty(&r)?.as_bytes())?;
         (r.mse_mean, r.mse_stderr)
     };
     files.push(before_path);
@@ -184,7 +189,10 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     // 4. Evaluate the trained model.
     let after = eval_at(&run, &data, a.eval_samples, &device)?;
     let after_path = a.out.join("eval-trained.json");
-    std::fs::write(&after_path, serde_json::to_string_pretty(&after)?)?;
+    write_file(
+        &after_path,
+        serde_json::to_string_pretty(&after)?.as_bytes(),
+    )?;
     files.push(after_path);
 
     // 5. A sample video from a held-out first frame.
@@ -193,7 +201,9 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     let v = held.first().copied().unwrap_or(0);
     let first = ds.decode_frame(v, 0)?;
     let frame_png = a.out.join("first-frame.png");
-    first.save(&frame_png)?;
+    let mut png = Vec::new();
+    first.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    write_file(&frame_png, &png)?;
     let task = ds.meta(v)?.task.clone();
     let gif = a.out.join("sample.gif");
     let s = sample(&SampleOptions {
@@ -226,8 +236,11 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     };
     let loss_png = a.out.join("loss.png");
     let loss_svg = a.out.join("loss.svg");
-    plot.to_png().save(&loss_png)?;
-    std::fs::write(&loss_svg, plot.to_svg())?;
+    let mut png = Vec::new();
+    plot.to_png()
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+    write_file(&loss_png, &png)?;
+    write_file(&loss_svg, plot.to_svg().as_bytes())?;
     files.extend([
         loss_png,
         loss_svg,
@@ -247,9 +260,9 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
         text_encoder: after.text_encoder.clone(),
         files,
     };
-    std::fs::write(
-        a.out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
+    write_file(
+        &a.out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;
     Ok(summary)
 }

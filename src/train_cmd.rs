@@ -269,11 +269,14 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
             }) => {
                 let cfg = avdc_train::trainer::RunConfig::load(config, sets)?;
                 let d = avdc_train::model::describe(&cfg.model, &parse_device("cpu")?)?;
-                if *json {
-                    println!("{}", serde_json::to_string_pretty(&d)?);
+                let text = if *json {
+                    serde_json::to_string_pretty(&d)? + "\n"
                 } else {
-                    print!("{}", d.to_text(*depth));
-                }
+                    d.to_text(*depth)
+                };
+                // A closed pipe (`| head`) is not an error worth a panic.
+                use std::io::Write;
+                let _ = std::io::stdout().write_all(text.as_bytes());
                 Ok(exit::OK)
             }
             Some(TrainSub::Bench {
@@ -703,11 +706,16 @@ pub fn run_finetune(args: impl IntoIterator<Item = OsString>) -> i32 {
                 avdc_finetune::FinetuneError::Train(t) => anyhow::Error::new(t),
                 other => anyhow::Error::new(other),
             })?;
+            let why = match outcome.reason {
+                StopReason::Finished => "finished",
+                StopReason::MaxSteps => "stopped at --max-steps",
+                StopReason::TimeBudget => "stopped before the time budget ran out",
+                StopReason::Signal => "stopped by a signal",
+            };
             println!(
-                "{}: step {} ({:?}) from {}",
+                "{}: step {} ({why}), fine-tuned from {}",
                 a.run.display(),
                 outcome.step,
-                outcome.reason,
                 a.from.display()
             );
             Ok(exit::OK)

@@ -1,0 +1,188 @@
+//! Shared helpers of the end-to-end tests of the training-side binaries (`avdc-train`, `avdc-finetune`,
+//! `avdc-eval`, `avdc-sample`, `avdc-ablate`, `avdc-demo`): a dataset ingested once per test binary from the
+//! bundled Meta-World videos with the real `avdc-ingest`, a tiny `--set` configuration small enough for a
+//! loaded 2-core CI machine, and process helpers.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// The workspace root (the root package's manifest folder).
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `$AVDC_GOLDEN_DIR` or `<workspace>/../shared/golden`.
+pub fn golden_dir() -> PathBuf {
+    match std::env::var_os("AVDC_GOLDEN_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => root().join("../shared/golden"),
+    }
+}
+
+/// A golden fixture file; panics naming the path if it is missing (never skips).
+pub fn golden(rel: &str) -> PathBuf {
+    let p = golden_dir().join(rel);
+    assert!(
+        p.is_file(),
+        "golden fixture missing: {} (set AVDC_GOLDEN_DIR)",
+        p.display()
+    );
+    p
+}
+
+/// The tiny-cpu preset.
+pub fn tiny_preset() -> PathBuf {
+    let p = root().join("configs/tiny-cpu.toml");
+    assert!(p.is_file(), "preset missing: {}", p.display());
+    p
+}
+
+/// `--set` overrides that make tiny-cpu fast: 16×16 frames, T = 4, batch 2, 2-step DDIM milestones of 1 clip,
+/// and an EMA that starts averaging after step 2 at every step (so a few steps exercise the real EMA path).
+pub fn small_sets() -> Vec<String> {
+    [
+        "model.image_size=[16,16]",
+        "data.preprocess.resize={width=16,height=16}",
+        "model.sample_per_seq=4",
+        "data.sampler={kind=\"adaptive\",frames=4}",
+        "train.batch_size=2",
+        "train.save_every=1",
+        "train.sample_every=0",
+        "train.ema.update_every=1",
+        "train.ema.update_after_step=2",
+        "sample.steps=2",
+        "sample.clips=1",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// `["--set", s]` for every override.
+pub fn set_args(sets: &[String]) -> Vec<String> {
+    sets.iter()
+        .flat_map(|s| ["--set".to_string(), s.clone()])
+        .collect()
+}
+
+static DATASET: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+
+/// The bundled Meta-World demo videos ingested by the real `avdc-ingest` (once per test binary).
+pub fn dataset() -> PathBuf {
+    DATASET
+        .get_or_init(|| {
+            let src = root().join("data/metaworld-avdc-dense");
+            assert!(src.is_dir(), "bundled data missing: {}", src.display());
+            let dir = tempfile::tempdir().unwrap();
+            let out = dir.path().join("ds");
+            let o = Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
+                .arg(&src)
+                .arg("--out")
+                .arg(&out)
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "avdc-ingest failed: {}", text(&o));
+            (dir, out)
+        })
+        .1
+        .clone()
+}
+
+/// A binary's path by name.
+pub fn bin(name: &str) -> &'static str {
+    match name {
+        "avdc-train" => env!("CARGO_BIN_EXE_avdc-train"),
+        "avdc-finetune" => env!("CARGO_BIN_EXE_avdc-finetune"),
+        "avdc-eval" => env!("CARGO_BIN_EXE_avdc-eval"),
+        "avdc-sample" => env!("CARGO_BIN_EXE_avdc-sample"),
+        "avdc-ablate" => env!("CARGO_BIN_EXE_avdc-ablate"),
+        "avdc-demo" => env!("CARGO_BIN_EXE_avdc-demo"),
+        other => panic!("unknown binary {other}"),
+    }
+}
+
+/// A command for binary `name`, run in the workspace root, with the fault hook cleared.
+pub fn cmd(name: &str, args: &[String]) -> Command {
+    let mut c = Command::new(bin(name));
+    c.args(args)
+        .current_dir(root())
+        .env_remove("AVDC_FAULT_CHECKPOINT_AFTER_FILES");
+    c
+}
+
+/// Runs binary `name` to completion.
+pub fn run(name: &str, args: &[String]) -> Output {
+    cmd(name, args).output().unwrap()
+}
+
+/// stdout + stderr of a finished process, for messages.
+pub fn text(o: &Output) -> String {
+    format!(
+        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Asserts exit code `code`, returning stdout + stderr.
+pub fn expect_code(o: &Output, code: i32, what: &str) -> String {
+    let t = text(o);
+    assert_eq!(o.status.code(), Some(code), "{what}: {t}");
+    t
+}
+
+/// Converts `&str`s to owned args.
+pub fn args(a: &[&str]) -> Vec<String> {
+    a.iter().map(|s| s.to_string()).collect()
+}
+
+/// Path as an arg.
+pub fn p(path: &Path) -> String {
+    path.display().to_string()
+}
+
+/// The step of a run's `latest` checkpoint pointer.
+pub fn latest_step(run: &Path) -> u64 {
+    let l = std::fs::read_to_string(run.join("checkpoints/latest")).unwrap();
+    l.trim().trim_start_matches('0').parse().unwrap_or(0)
+}
+
+/// The checkpoint folder of `step`.
+pub fn ckpt(run: &Path, step: u64) -> PathBuf {
+    run.join("checkpoints").join(format!("{step:010}"))
+}
+
+/// The deterministic columns (step, loss, grad_norm, lr) of `metrics.csv`; timings differ between runs.
+pub fn metrics_det(run: &Path) -> Vec<String> {
+    let t = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
+    let mut lines = t.lines();
+    let header = lines.next().unwrap();
+    assert!(
+        header.starts_with("step,loss,grad_norm,lr,"),
+        "metrics.csv header: {header}"
+    );
+    lines
+        .map(|l| l.split(',').take(4).collect::<Vec<_>>().join(","))
+        .collect()
+}
+
+/// Asserts the model, EMA and optimizer files of two checkpoint folders are byte-identical.
+pub fn assert_same_weights(a: &Path, b: &Path, what: &str) {
+    for f in [
+        "model.safetensors",
+        "ema.safetensors",
+        "optimizer.safetensors",
+    ] {
+        let x = std::fs::read(a.join(f)).unwrap_or_else(|e| panic!("{}: {e}", a.join(f).display()));
+        let y = std::fs::read(b.join(f)).unwrap_or_else(|e| panic!("{}: {e}", b.join(f).display()));
+        assert!(
+            x == y,
+            "{what}: {f} differs between {} and {}",
+            a.display(),
+            b.display()
+        );
+    }
+}
