@@ -399,8 +399,10 @@ mod simd {
         }
     }
 
-    /// The horizontal pass of [`super::horizontal_pass_scalar`], one output pixel's three channels (plus one
-    /// ignored lane) at a time, two output pixels per 256-bit register.
+    /// The horizontal pass of [`super::horizontal_pass_scalar`] as a vertical one: rows `[y0, y1)` are
+    /// transposed (pixel columns become contiguous rows of `3·(y1 − y0)` bytes), each output column is then
+    /// one [`taps_rows`] over whole transposed rows (16 bytes per instruction instead of one pixel's 3 channels),
+    /// and the result is transposed back. Same sums in the same order, so the same bytes.
     #[target_feature(enable = "avx2")]
     pub(super) fn horizontal_pass_avx2(
         src: RgbView<'_>,
@@ -409,40 +411,54 @@ mod simd {
         hk: &Coeffs,
         out: &mut [u8],
     ) {
-        let out_w = hk.out_size;
-        let half = 1i32 << (PRECISION_BITS - 1);
-        for (row_out, y) in out.chunks_exact_mut(out_w * 3).zip(y0..y1) {
-            let start = y * src.stride;
-            // A 4-byte load at pixel x reads byte 3x + 3, past the row: fine while it stays inside `src.data`.
-            let row4 = &src.data[start..];
+        let (in_w, out_w) = (src.width, hk.out_size);
+        let h3 = 3 * (y1 - y0);
+        let mut tsrc = vec![0u8; in_w * h3];
+        for (yi, y) in (y0..y1).enumerate() {
             let row = src.row(y);
-            for (xx, px) in row_out.chunks_exact_mut(3).enumerate() {
-                let (xmin, n) = hk.bounds[xx];
-                let k = &hk.weights[xx * hk.ksize..xx * hk.ksize + n];
-                if 3 * (xmin + n) + 1 > row4.len() {
-                    // The last pixel of the buffer: no byte after it to over-read.
-                    let taps = &row[xmin * 3..(xmin + n) * 3];
-                    let (mut r, mut g, mut b) = (half, half, half);
-                    for (p, &w) in taps.chunks_exact(3).zip(k) {
-                        r += i32::from(p[0]) * w;
-                        g += i32::from(p[1]) * w;
-                        b += i32::from(p[2]) * w;
-                    }
-                    px.copy_from_slice(&[clip8(r), clip8(g), clip8(b)]);
-                    continue;
+            // SAFETY: `row` has `3·in_w` bytes and `tsrc` `in_w·h3`; pixel `x` of this row goes to bytes
+            // `x·h3 + 3·yi .. + 3` with `3·yi + 3 ≤ h3`, so every access is in bounds. Raw pointers because the
+            // bounds checks of three byte stores cost more than the stores at opt-level 1.
+            unsafe { transpose_row(row.as_ptr(), in_w, tsrc.as_mut_ptr().add(3 * yi), h3) };
+        }
+        let mut tout = vec![0u8; out_w * h3];
+        let mut rows: Vec<&[u8]> = Vec::with_capacity(hk.ksize);
+        for (xx, col) in tout.chunks_exact_mut(h3).enumerate() {
+            let (xmin, n) = hk.bounds[xx];
+            let k = &hk.weights[xx * hk.ksize..xx * hk.ksize + n];
+            rows.clear();
+            rows.extend((xmin..xmin + n).map(|x| &tsrc[x * h3..(x + 1) * h3]));
+            taps_rows(&rows, k, col);
+        }
+        let ow3 = 3 * out_w;
+        assert!(
+            out.len() >= ow3 * (y1 - y0),
+            "horizontal pass output too small"
+        );
+        for (xx, col) in tout.chunks_exact(h3).enumerate() {
+            // SAFETY: `col` has `h3 = 3·(y1 − y0)` bytes; pixel `yi` of it goes to `out` bytes
+            // `yi·ow3 + 3·xx .. + 3` with `3·xx + 3 ≤ ow3` and `yi < y1 − y0`, inside `out` (asserted above).
+            unsafe { transpose_row(col.as_ptr(), y1 - y0, out.as_mut_ptr().add(3 * xx), ow3) };
+        }
+    }
+
+    /// Copies the `n` RGB pixels at `src` (packed) to `dst`, `dst + stride`, `dst + 2·stride`, …
+    ///
+    /// # Safety
+    /// `src` must be readable for `3n` bytes and `dst + i·stride .. + 3` writable for every `i < n`.
+    #[inline]
+    unsafe fn transpose_row(src: *const u8, n: usize, dst: *mut u8, stride: usize) {
+        let (mut s, mut d) = (src, dst);
+        for i in 0..n {
+            // SAFETY: by the contract, pixel `i` is readable and its destination writable.
+            unsafe {
+                *d = *s;
+                *d.add(1) = *s.add(1);
+                *d.add(2) = *s.add(2);
+                s = s.add(3);
+                if i + 1 < n {
+                    d = d.add(stride);
                 }
-                let taps = &row4[xmin * 3..(xmin + n) * 3 + 1];
-                let mut acc = _mm_set1_epi32(half);
-                for (j, &w) in k.iter().enumerate() {
-                    let p = &taps[3 * j..3 * j + 4];
-                    let v = u32::from_le_bytes([p[0], p[1], p[2], p[3]]);
-                    let v = _mm_cvtepu8_epi32(_mm_cvtsi32_si128(v as i32));
-                    acc = _mm_add_epi32(acc, _mm_mullo_epi32(v, _mm_set1_epi32(w)));
-                }
-                let acc = _mm_srai_epi32::<{ PRECISION_BITS as i32 }>(acc);
-                let b = _mm_packus_epi16(_mm_packs_epi32(acc, acc), _mm_setzero_si128());
-                let v = (_mm_cvtsi128_si32(b) as u32).to_le_bytes();
-                px.copy_from_slice(&v[..3]);
             }
         }
     }
