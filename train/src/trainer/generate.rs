@@ -79,6 +79,7 @@ mod tests {
         let truth = [0.0, 0.0, 0.0, 0.5, 0.5, 0.5];
         let pred = [1.0, 1.0, 1.0, 0.6, 0.4, 0.6];
         let m = last_frame_mse(&pred, &truth, [1, 6, 1, 1]);
-        assert!((m[0] - 0.01).abs() < 1e-12, "{m:?}");
+        // f32 inputs widened to f64: 0.6f32 is 0.6000000238..., so the tolerance is f32-sized.
+        assert!((m[0] - 0.01).abs() < 1e-6, "{m:?}");
     }
 }
