@@ -229,10 +229,7 @@ pub fn run_training(
         StopReason::Finished if outcome.step == outcome.started_at => {
             "the run was already finished"
         }
-        StopReason::Finished => "finished",
-        StopReason::MaxSteps => "stopped at --max-steps",
-        StopReason::TimeBudget => "stopped before the time budget ran out",
-        StopReason::Signal => "stopped by a signal",
+        other => other.describe(),
     };
     println!(
         "{}: step {} ({why}); checkpoint {}; loss {}",
@@ -706,12 +703,7 @@ pub fn run_finetune(args: impl IntoIterator<Item = OsString>) -> i32 {
                 avdc_finetune::FinetuneError::Train(t) => anyhow::Error::new(t),
                 other => anyhow::Error::new(other),
             })?;
-            let why = match outcome.reason {
-                StopReason::Finished => "finished",
-                StopReason::MaxSteps => "stopped at --max-steps",
-                StopReason::TimeBudget => "stopped before the time budget ran out",
-                StopReason::Signal => "stopped by a signal",
-            };
+            let why = outcome.reason.describe();
             println!(
                 "{}: step {} ({why}), fine-tuned from {}",
                 a.run.display(),

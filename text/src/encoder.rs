@@ -75,6 +75,9 @@ impl fmt::Display for EncoderIdentity {
 }
 
 /// The model half of an encoder.
+// One value per encoder and process, held for the whole run: boxing the larger variant would only add an
+// indirection to every forward call.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum TextModel {
     /// CLIP text transformer.

@@ -76,6 +76,18 @@ pub enum StopReason {
     Signal,
 }
 
+impl StopReason {
+    /// The reason in words, for the one-line summaries of the binaries.
+    pub fn describe(self) -> &'static str {
+        match self {
+            StopReason::Finished => "finished",
+            StopReason::MaxSteps => "stopped at --max-steps",
+            StopReason::TimeBudget => "stopped before the time budget ran out",
+            StopReason::Signal => "stopped by a signal",
+        }
+    }
+}
+
 /// What a training invocation did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainOutcome {
