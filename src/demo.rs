@@ -163,8 +163,11 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     }
     let before_path = a.out.join("eval-untrained.json");
     let (before_mean, before_err) = if before_path.exists() {
-        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&before_path)?)
-            .with_context(|| format!("reading {}", before_path.display()))?;
+        let v: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(&before_path)
+                .with_context(|| format!("reading {}", before_path.display()))?,
+        )
+        .with_context(|| format!("reading {}", before_path.display()))?;
         let get = |k: &str| {
             v.get(k)
                 .and_then(serde_json::Value::as_f64)
@@ -182,9 +185,16 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     // 3. Train within the budget (resumes a previous demo run).
     let outcome = train(&opts(None, Some(a.train_time)))?;
     eprintln!(
-        "demo: trained to step {} ({:?})",
-        outcome.step, outcome.reason
+        "demo: trained to step {} ({})",
+        outcome.step,
+        outcome.reason.describe()
     );
+    if outcome.reason == avdc_train::trainer::StopReason::Signal {
+        return Err(anyhow!(
+            "interrupted after step {} (checkpointed; run the demo again to continue)",
+            outcome.step
+        ));
+    }
 
     // 4. Evaluate the trained model.
     let after = eval_at(&run, &data, a.eval_samples, &device)?;
@@ -197,7 +207,8 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
 
     // 5. A sample video from a held-out first frame.
     let ds = Dataset::open(&data)?;
-    let held = avdc_train::trainer::data::holdout_videos(ds.len(), 4);
+    let run_cfg = avdc_train::trainer::RunConfig::load(&run.join("config.toml"), &[])?;
+    let held = avdc_train::trainer::data::holdout_videos(ds.len(), run_cfg.data.holdout_every);
     let v = held.first().copied().unwrap_or(0);
     let first = ds.decode_frame(v, 0)?;
     let frame_png = a.out.join("first-frame.png");

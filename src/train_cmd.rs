@@ -24,9 +24,8 @@ writing a checkpoint, or the run was already finished); 1 error; 2 usage; 3 the 
 pub fn parse_duration(s: &str) -> Result<Duration, String> {
     let s = s.trim();
     if let Ok(secs) = s.parse::<f64>() {
-        return (secs >= 0.0)
-            .then(|| Duration::from_secs_f64(secs))
-            .ok_or_else(|| format!("negative duration {s:?}"));
+        return Duration::try_from_secs_f64(secs)
+            .map_err(|_| format!("bad duration {s:?} (examples: 55m, 1h30m, 90s)"));
     }
     let mut total = 0f64;
     let mut num = String::new();
@@ -51,7 +50,8 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
             "bad duration {s:?}: number without unit at the end"
         ));
     }
-    Ok(Duration::from_secs_f64(total))
+    Duration::try_from_secs_f64(total)
+        .map_err(|_| format!("bad duration {s:?} (examples: 55m, 1h30m, 90s)"))
 }
 
 fn weights_arg(s: &str) -> Result<WeightsChoice, String> {
@@ -622,6 +622,9 @@ mod tests {
         assert_eq!(parse_duration("90").unwrap(), Duration::from_secs(90));
         assert!(parse_duration("5x").is_err());
         assert!(parse_duration("5m3").is_err());
+        assert!(parse_duration("inf").is_err());
+        assert!(parse_duration("-3").is_err());
+        assert!(parse_duration("99999999999999999999h").is_err());
     }
 }
 

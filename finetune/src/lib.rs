@@ -97,6 +97,15 @@ pub fn finetune(opts: FinetuneOptions) -> Result<TrainOutcome, FinetuneError> {
         weights_sha256: hex::encode(Sha256::digest(&src.weights_bytes)),
     });
     let mut t = opts.train;
+    // Also as overrides, so that they apply when the fine-tuning run already exists (its saved config is then
+    // the base; a changed learning rate is refused there like any shape- or optimisation-defining key).
+    t.sets.push(format!("data.path={}", opts.data.display()));
+    if let Some(s) = opts.steps {
+        t.sets.push(format!("train.steps={s}"));
+    }
+    if let Some(lr) = opts.lr {
+        t.sets.push(format!("train.lr={lr:e}"));
+    }
     t.config = Some(ConfigSource::Resolved(Box::new(cfg)));
     t.init_weights = Some(src.weights_bytes);
     t.resume = true;

@@ -67,7 +67,6 @@ fn video_config(o: &ReaderOptions) -> VideoReaderConfig {
             center_crop: o
                 .center_crop
                 .map_or(CenterCrop::None, |(w, h)| CenterCrop::Size(w, h)),
-            ..Transform::default()
         },
         encoding: o
             .jpeg_quality

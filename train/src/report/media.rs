@@ -100,17 +100,7 @@ pub fn write_gif(path: &Path, video: &Video, scale: u32, delay_ms: u32) -> std::
 }
 
 fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    use std::io::Write;
-    let tmp = path.with_extension(format!(
-        "{}.tmp-{}",
-        path.extension().and_then(|e| e.to_str()).unwrap_or(""),
-        std::process::id()
-    ));
-    let mut f = std::fs::File::create(&tmp)?;
-    f.write_all(bytes)?;
-    f.sync_all()?;
-    drop(f);
-    std::fs::rename(&tmp, path)
+    avdc_checkpoints::atomic::write_atomic(path, bytes)
 }
 
 #[cfg(test)]

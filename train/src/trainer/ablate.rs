@@ -151,6 +151,8 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
         path: opts.out.clone(),
         source,
     })?;
+    // One ablation process per output folder (each arm's run folder has its own lock as well).
+    let _lock = avdc_checkpoints::RunLock::acquire(&opts.out, &opts.command)?;
     let preset = super::RunConfig::load(&opts.config, &opts.sets)?;
     let total = opts.steps.unwrap_or(preset.train.steps);
     let every = opts.eval_every.max(1);
@@ -187,6 +189,15 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                     batch: 8,
                     device: opts.device.clone(),
                 })?;
+                if !r.mse_mean.is_finite() {
+                    return Err(TrainError::BadState {
+                        path: run.clone(),
+                        reason: format!(
+                            "evaluation at step {step} gave a non-finite MSE ({})",
+                            r.mse_mean
+                        ),
+                    });
+                }
                 points.push(EvalPoint {
                     step,
                     mse_mean: r.mse_mean,
@@ -194,7 +205,11 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                     n: r.n,
                 });
                 points.sort_by_key(|p| p.step);
-                let text = serde_json::to_string_pretty(&points).unwrap_or_default();
+                let text =
+                    serde_json::to_string_pretty(&points).map_err(|e| TrainError::BadState {
+                        path: evals_path.clone(),
+                        reason: e.to_string(),
+                    })?;
                 write_file(&evals_path, text.as_bytes())?;
             }
             if step >= total {

@@ -70,7 +70,6 @@ pub fn eval_batches(
     l.random_draws = random_draws;
     l.seed = seed;
     l.batch_size = batch.max(1);
-    l.threads = cfg.data.threads.max(1);
     let mut b = BatchBuilder::new(dataset, &l)?;
     let mut out: Vec<Batch> = Vec::new();
     let mut cursor = Cursor::default();

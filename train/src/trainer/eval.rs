@@ -159,6 +159,15 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, TrainError> {
         true,
         opts.seed,
     )?;
+    if batches.is_empty() {
+        return Err(TrainError::BadState {
+            path: opts.data.clone(),
+            reason: format!(
+                "nothing to evaluate ({} samples requested, {split})",
+                opts.samples
+            ),
+        });
+    }
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
     let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.device)?;
     let steps = opts.steps.unwrap_or(cfg.sample.steps);

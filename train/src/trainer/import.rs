@@ -109,6 +109,7 @@ pub fn import_avdc(
     mut cfg: RunConfig,
     out: &Path,
 ) -> Result<ImportReport, TrainError> {
+    let _lock = RunLock::acquire(out, "avdc-train import-avdc")?;
     if out.join("config.toml").exists() {
         return Err(TrainError::RunExists(out.to_path_buf()));
     }
@@ -214,7 +215,6 @@ pub fn import_avdc(
     });
     adam.import_state(&model, records, &device)?;
 
-    let _lock = RunLock::acquire(out, "avdc-train import-avdc")?;
     save_config(out, &cfg)?;
     let st = TrainState {
         step,

@@ -64,6 +64,14 @@ pub fn open_checkpoint(
     let ck = if path.join("state.json").is_file() {
         avdc_checkpoints::store::verify_folder(path)?
     } else {
+        if !path.join("checkpoints").is_dir() {
+            return Err(TrainError::BadState {
+                path: path.to_path_buf(),
+                reason:
+                    "not a run folder (no checkpoints/) nor a checkpoint folder (no state.json)"
+                        .into(),
+            });
+        }
         let store = CheckpointStore::open(path)?;
         store.load_latest()?.ok_or_else(|| TrainError::BadState {
             path: path.to_path_buf(),

@@ -149,7 +149,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let _lock = RunLock::acquire(&opts.run, &opts.command)?;
     let (cfg, existed) = resolve_config(opts)?;
     cfg.validate()?;
-    save_config(&opts.run, &cfg)?;
     let t0 = Instant::now();
     let device = opts.device.clone();
     let ad = device.clone().autodiff();
@@ -195,6 +194,24 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                     path: ck.info.path.clone(),
                     reason: e.to_string(),
                 })?;
+            // The checkpoint's own config is the authority: a hand edit of RUN/config.toml that changes a
+            // shape-defining key is refused like a `--set` would be.
+            if let Some(text) = ck.files.get("config.toml") {
+                let bad = |reason: String| TrainError::BadState {
+                    path: ck.info.path.join("config.toml"),
+                    reason,
+                };
+                let table: toml::Table = std::str::from_utf8(text)
+                    .map_err(|e| bad(e.to_string()))?
+                    .parse()
+                    .map_err(|e: toml::de::Error| bad(e.to_string()))?;
+                let saved: RunConfig = avdc_checkpoints::config::from_table(
+                    table,
+                    &ck.info.path.join("config.toml").display().to_string(),
+                )
+                .map_err(|e| bad(e.to_string()))?;
+                saved.check_resume(&cfg, &opts.run)?;
+            }
             let file = |name: &str| {
                 ck.files.get(name).ok_or_else(|| TrainError::BadState {
                     path: ck.info.path.clone(),
@@ -233,6 +250,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             ));
         }
     }
+    // Written only now that data, text encoder, model and checkpoint all loaded: a first start that fails on a
+    // bad path leaves no config behind to block the corrected retry.
+    save_config(&opts.run, &cfg)?;
     let mut metrics =
         Metrics::open(&opts.run.join("metrics.csv"), step).map_err(|source| TrainError::Io {
             path: opts.run.join("metrics.csv"),
@@ -281,7 +301,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         Ok(info.path)
     };
 
-    if step >= target {
+    if step >= target && checkpoint.is_some() {
         progress.finish();
         return Ok(TrainOutcome {
             step,
@@ -294,7 +314,14 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
 
     let mut loader: Loader = data::train_loader(Arc::clone(&dataset), &cfg, cursor)?;
     let mut step_secs: Option<f64> = None;
-    let mut save_secs = 0.0f64;
+    // Before the first save is timed, assume 400 MB/s for model + EMA + two Adam moments (f32).
+    let param_bytes: usize = model
+        .param_infos()
+        .iter()
+        .map(|p| p.shape.iter().product::<usize>() * 4)
+        .sum();
+    let mut save_secs = (4 * param_bytes) as f64 / 400e6;
+    let mut milestone_secs = 0.0f64;
     let mut last_loss = None;
     let reason = loop {
         if step >= stop_at {
@@ -307,8 +334,17 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         if opts.stop.is_set() {
             break StopReason::Signal;
         }
-        if let (Some(budget), Some(s)) = (opts.time_budget, step_secs) {
-            let need = t0.elapsed().as_secs_f64() + 1.5 * s + 2.0 * save_secs + 1.0;
+        if let Some(budget) = opts.time_budget {
+            // Room for the next step (unknown before the first: then only the final save is budgeted), its
+            // milestone if one is due, and the final checkpoint, with a margin.
+            let next = step + 1;
+            let milestone_due =
+                cfg.train.sample_every > 0 && next.is_multiple_of(cfg.train.sample_every);
+            let need = t0.elapsed().as_secs_f64()
+                + step_secs.map_or(0.0, |s| 1.5 * s)
+                + if milestone_due { milestone_secs } else { 0.0 }
+                + 2.0 * save_secs
+                + 1.0;
             if need > budget.as_secs_f64() {
                 break StopReason::TimeBudget;
             }
@@ -378,6 +414,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             && step.is_multiple_of(cfg.train.sample_every))
             || step == target;
         if sample_now {
+            let m0 = Instant::now();
             let written = milestone::write_milestone(
                 &opts.run,
                 &cfg,
@@ -388,6 +425,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 &device,
                 step,
             )?;
+            milestone_secs = milestone_secs.max(m0.elapsed().as_secs_f64());
             if let Some(p) = written {
                 progress.println(&format!("step {step}: samples {}", p.display()));
             }

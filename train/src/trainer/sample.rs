@@ -53,6 +53,18 @@ pub struct SampleFiles {
 
 /// Generates the video.
 pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
+    if opts
+        .out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        return Err(TrainError::Io {
+            path: opts.out.clone(),
+            source: std::io::Error::other(
+                "--out names the GIF (the PNG strip is written beside it): use a .gif name",
+            ),
+        });
+    }
     let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
     let cfg = &loaded.config;
     let img = image::open(&opts.image)
