@@ -3,6 +3,7 @@
 
 pub mod diffusion;
 pub mod ema;
+pub mod kernels;
 pub mod model;
 pub mod optim;
 pub mod report;

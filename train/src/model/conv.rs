@@ -22,6 +22,7 @@ use burn::tensor::module::conv3d;
 use burn::tensor::ops::ConvOptions;
 
 use super::init::ParamInit;
+use crate::kernels;
 
 /// The per-frame `nn.Conv2d` of a factorized conv (`*.spatial_conv`).
 #[derive(Module, Debug)]
@@ -84,7 +85,28 @@ impl FactorizedConv {
     }
 
     /// `[B, c_in, F, H, W]` → `[B, c_out, F, ⌈H/s⌉, ⌈W/s⌉]` (time is never strided).
+    ///
+    /// On the flex CPU backend this runs the fused kernels of [`crate::kernels`]; elsewhere the
+    /// backend-agnostic composition below ([`Self::forward_generic`]). Both compute the same maths
+    /// (unit test `fused_kernels_match_the_generic_path`).
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
+        if kernels::is_supported(&x.device(), x.dtype()) {
+            let h = kernels::spatial_conv(
+                x,
+                self.spatial_conv.weight.val(),
+                self.spatial_conv.bias.val(),
+                self.stride,
+            );
+            return match &self.temporal_conv {
+                None => h,
+                Some(t) => kernels::temporal_conv(h, t.weight.val(), t.bias.val()),
+            };
+        }
+        self.forward_generic(x)
+    }
+
+    /// [`Self::forward`] with burn's generic ops only (any backend).
+    pub fn forward_generic(&self, x: Tensor<5>) -> Tensor<5> {
         let (k, s, p) = (self.kernel, self.stride, self.kernel / 2);
         let w = self.spatial_conv.weight.val();
         let [c_out, c_in, kh, kw] = w.dims();
@@ -189,6 +211,75 @@ mod tests {
             );
             let diff = (got - want).abs().max().into_scalar::<f32>();
             assert!(diff < 1e-4, "F={frames} k={k}: max diff {diff}");
+        }
+    }
+
+    /// The fused flex kernels and the generic composition agree, forward and in every gradient
+    /// (random non-identity temporal weights; strides 1 and 2; kernels 3 and 1).
+    #[test]
+    fn fused_kernels_match_the_generic_path() {
+        let device = Device::flex().autodiff();
+        assert!(kernels::is_supported(&device, burn::tensor::DType::F32));
+        assert!(kernels::is_supported(
+            &Device::flex(),
+            burn::tensor::DType::F32
+        ));
+        device.seed(3);
+        let normal = Distribution::Normal(0.0, 1.0);
+        for (c_in, c_out, k, s, f) in [
+            (4, 6, 3, 1, 3),
+            (3, 5, 3, 2, 2),
+            (4, 6, 1, 1, 3),
+            (2, 2, 3, 1, 1),
+        ] {
+            let init = ParamInit::new(&device, 9);
+            let mut conv = FactorizedConv::new(&init, "c", c_in, c_out, k, s);
+            if let Some(t) = conv.temporal_conv.as_mut() {
+                t.weight = Param::from_tensor(Tensor::random([c_out, c_out, k], normal, &device));
+                t.bias = Param::from_tensor(Tensor::random([c_out], normal, &device));
+            }
+            let x = Tensor::<5>::random([2, c_in, f, 7, 6], normal, &device).require_grad();
+            let weights =
+                Tensor::<5>::random(conv.forward_generic(x.clone()).dims(), normal, &device);
+            let fused = conv.forward(x.clone());
+            let generic = conv.forward_generic(x.clone());
+            let diff = (fused.clone() - generic.clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(diff < 1e-4, "forward {c_in}->{c_out} k{k} s{s}: {diff}");
+            let g1 = (fused * weights.clone()).sum().backward();
+            let g2 = (generic * weights).sum().backward();
+            let close = |a: Option<Tensor<5>>, b: Option<Tensor<5>>, what: &str| {
+                let (a, b) = (a.expect(what), b.expect(what));
+                let d = (a - b).abs().max().into_scalar::<f32>();
+                assert!(d < 1e-3, "{what} k{k} s{s}: {d}");
+            };
+            close(x.grad(&g1), x.grad(&g2), "dx");
+            let sw = &conv.spatial_conv.weight;
+            close(
+                sw.val().grad(&g1).map(|g| g.unsqueeze()),
+                sw.val().grad(&g2).map(|g| g.unsqueeze()),
+                "spatial dw",
+            );
+            let sb = &conv.spatial_conv.bias;
+            close(
+                sb.val().grad(&g1).map(|g| g.unsqueeze()),
+                sb.val().grad(&g2).map(|g| g.unsqueeze()),
+                "spatial db",
+            );
+            if let Some(t) = &conv.temporal_conv {
+                close(
+                    t.weight.val().grad(&g1).map(|g| g.unsqueeze()),
+                    t.weight.val().grad(&g2).map(|g| g.unsqueeze()),
+                    "temporal dw",
+                );
+                close(
+                    t.bias.val().grad(&g1).map(|g| g.unsqueeze()),
+                    t.bias.val().grad(&g2).map(|g| g.unsqueeze()),
+                    "temporal db",
+                );
+            }
         }
     }
 

@@ -1,0 +1,271 @@
+//! [`FactorizedConvOps`] for flex (the slice kernels of [`super::cpu`]) and for autodiff over any
+//! backend that implements it (the backward passes registered as burn autodiff steps).
+
+use burn::backend::autodiff::Autodiff;
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::flex::FlexTensor;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{AutodiffBackend, Backend, Flex, TensorMetadata};
+use burn::tensor::TensorData;
+
+use super::FactorizedConvOps;
+use super::cpu::{self, SpatialShape, TemporalShape};
+
+fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
+    let t = t.to_contiguous();
+    assert!(
+        t.as_slice::<f32>().is_some(),
+        "factorized conv kernel: {what} must be f32 (got {:?})",
+        t.dtype()
+    );
+    t
+}
+
+fn slice(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().unwrap_or(&[])
+}
+
+fn tensor(data: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+    FlexTensor::from_data(TensorData::new(data, shape))
+}
+
+/// `dx` in the input's shape, or an empty `[0]` tensor when it was not requested.
+fn dx_tensor(dx: Option<Vec<f32>>, x: &FlexTensor) -> FlexTensor {
+    match dx {
+        Some(dx) => tensor(dx, x.shape().to_vec()),
+        None => tensor(Vec::new(), vec![0]),
+    }
+}
+
+fn spatial_shape(x: &FlexTensor, w: &FlexTensor, stride: usize) -> SpatialShape {
+    let (xs, ws) = (x.shape(), w.shape());
+    assert!(
+        xs.num_dims() == 5 && ws.num_dims() == 4,
+        "spatial conv: x 5-D, weight 4-D"
+    );
+    assert_eq!(xs[1], ws[1], "spatial conv: input channels of x and weight");
+    assert_eq!(ws[2], ws[3], "spatial conv: square kernel");
+    SpatialShape {
+        b: xs[0],
+        ci: xs[1],
+        f: xs[2],
+        h: xs[3],
+        w: xs[4],
+        co: ws[0],
+        k: ws[2],
+        s: stride,
+    }
+}
+
+fn temporal_shape(x: &FlexTensor, w: &FlexTensor) -> TemporalShape {
+    let (xs, ws) = (x.shape(), w.shape());
+    assert!(
+        xs.num_dims() == 5 && ws.num_dims() == 3,
+        "temporal conv: x 5-D, weight 3-D"
+    );
+    assert!(
+        ws[0] == xs[1] && ws[1] == xs[1],
+        "temporal conv: weight [C, C, kt]"
+    );
+    TemporalShape {
+        b: xs[0],
+        c: xs[1],
+        f: xs[2],
+        p: xs[3] * xs[4],
+        kt: ws[2],
+    }
+}
+
+impl FactorizedConvOps for Flex {
+    fn spatial_conv(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        stride: usize,
+    ) -> FlexTensor {
+        let (x, w, b) = (
+            contiguous_f32(&x, "x"),
+            contiguous_f32(&weight, "weight"),
+            contiguous_f32(&bias, "bias"),
+        );
+        let sh = spatial_shape(&x, &w, stride);
+        let out = cpu::spatial_forward(&sh, slice(&x), slice(&w), slice(&b));
+        tensor(out, vec![sh.b, sh.co, sh.f, sh.ho(), sh.wo()])
+    }
+
+    fn spatial_conv_backward(
+        x: FlexTensor,
+        weight: FlexTensor,
+        grad: FlexTensor,
+        stride: usize,
+        need_dx: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (x, w, g) = (
+            contiguous_f32(&x, "x"),
+            contiguous_f32(&weight, "weight"),
+            contiguous_f32(&grad, "grad"),
+        );
+        let sh = spatial_shape(&x, &w, stride);
+        let (dx, dw, db) = cpu::spatial_backward(&sh, slice(&x), slice(&w), slice(&g), need_dx);
+        (
+            dx_tensor(dx, &x),
+            tensor(dw, w.shape().to_vec()),
+            tensor(db, vec![sh.co]),
+        )
+    }
+
+    fn temporal_conv(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
+        let (x, w, b) = (
+            contiguous_f32(&x, "x"),
+            contiguous_f32(&weight, "weight"),
+            contiguous_f32(&bias, "bias"),
+        );
+        let sh = temporal_shape(&x, &w);
+        let out = cpu::temporal_forward(&sh, slice(&x), slice(&w), slice(&b));
+        tensor(out, x.shape().to_vec())
+    }
+
+    fn temporal_conv_backward(
+        x: FlexTensor,
+        weight: FlexTensor,
+        grad: FlexTensor,
+        need_dx: bool,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (x, w, g) = (
+            contiguous_f32(&x, "x"),
+            contiguous_f32(&weight, "weight"),
+            contiguous_f32(&grad, "grad"),
+        );
+        let sh = temporal_shape(&x, &w);
+        let (dx, dw, db) = cpu::temporal_backward(&sh, slice(&x), slice(&w), slice(&g), need_dx);
+        (
+            dx_tensor(dx, &x),
+            tensor(dw, w.shape().to_vec()),
+            tensor(db, vec![sh.c]),
+        )
+    }
+}
+
+/// Which of the op's gradients the backward step computes, and how.
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    Spatial { stride: usize },
+    Temporal,
+}
+
+#[derive(Debug)]
+struct ConvBackward;
+
+impl<B: Backend + FactorizedConvOps> Backward<B, 3> for ConvBackward {
+    type State = (Kind, FloatTensor<B>, FloatTensor<B>);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (kind, x, w) = ops.state;
+        let need_dx = node_x.is_some();
+        let (dx, dw, db) = match kind {
+            Kind::Spatial { stride } => B::spatial_conv_backward(x, w, grad, stride, need_dx),
+            Kind::Temporal => B::temporal_conv_backward(x, w, grad, need_dx),
+        };
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_w {
+            grads.register::<B>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            grads.register::<B>(node.id, db);
+        }
+    }
+}
+
+fn tracked<B: Backend + FactorizedConvOps, C: CheckpointStrategy>(
+    kind: Kind,
+    x: FloatTensor<Autodiff<B, C>>,
+    weight: FloatTensor<Autodiff<B, C>>,
+    bias: FloatTensor<Autodiff<B, C>>,
+) -> FloatTensor<Autodiff<B, C>> {
+    let nodes = [x.node(), weight.node(), bias.node()];
+    let (x, w, b) = (
+        x.into_primitive(),
+        weight.into_primitive(),
+        bias.into_primitive(),
+    );
+    let forward = |x, w, b| match kind {
+        Kind::Spatial { stride } => B::spatial_conv(x, w, b, stride),
+        Kind::Temporal => B::temporal_conv(x, w, b),
+    };
+    match ConvBackward.prepare::<C>(nodes).compute_bound().stateful() {
+        OpsKind::Tracked(prep) => {
+            let out = forward(x.clone(), w.clone(), b);
+            prep.finish((kind, x, w), out)
+        }
+        OpsKind::UnTracked(prep) => prep.finish(forward(x, w, b)),
+    }
+}
+
+/// Three tensors of one backend: `(dx, dweight, dbias)`.
+type Grads3<B> = (FloatTensor<B>, FloatTensor<B>, FloatTensor<B>);
+
+/// The gradients of an autodiff tensor's inner values, as untracked autodiff tensors (these
+/// backward ops are not themselves differentiable: no second-order gradients).
+fn untracked<B: Backend, C: CheckpointStrategy>((dx, dw, db): Grads3<B>) -> Grads3<Autodiff<B, C>> {
+    (
+        Autodiff::<B, C>::from_inner(dx),
+        Autodiff::<B, C>::from_inner(dw),
+        Autodiff::<B, C>::from_inner(db),
+    )
+}
+
+impl<B: Backend + FactorizedConvOps, C: CheckpointStrategy> FactorizedConvOps for Autodiff<B, C> {
+    fn spatial_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self> {
+        tracked::<B, C>(Kind::Spatial { stride }, x, weight, bias)
+    }
+
+    fn spatial_conv_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        stride: usize,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::spatial_conv_backward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            grad.into_primitive(),
+            stride,
+            need_dx,
+        ))
+    }
+
+    fn temporal_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        tracked::<B, C>(Kind::Temporal, x, weight, bias)
+    }
+
+    fn temporal_conv_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::temporal_conv_backward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            grad.into_primitive(),
+            need_dx,
+        ))
+    }
+}

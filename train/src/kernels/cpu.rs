@@ -1,0 +1,837 @@
+//! The factorized conv's forward and backward passes on plain `f32` slices (CPU).
+//!
+//! Why not burn-flex's `conv3d`: AVDC's conv is a per-frame k×k conv then a per-pixel temporal conv
+//! (see `model/conv.rs`). Expressed through burn's generic ops, each of them pays layout copies
+//! (permutes, padding, strided packing) on every call and again in the backward pass; measured on
+//! the tiny preset those copies cost more than the arithmetic. Here each stage is one im2col (or
+//! none) plus large gemm calls on contiguous `[B, C, F, H, W]` memory, and the backward pass is the
+//! exact adjoint of the same index map.
+//!
+//! Layouts (all contiguous, row-major):
+//! - spatial: `x [B, Ci, F, H, W]`, `w [Co, Ci, k, k]`, `bias [Co]` → `[B, Co, F, Ho, Wo]` with
+//!   padding `k/2`, stride `s` in H and W, `Ho = (H + 2·(k/2) − k)/s + 1`;
+//! - temporal: `x [B, C, F, P]` (`P = H·W`), `w [C, C, kt]`, `bias [C]` → `[B, C, F, P]`, zero
+//!   padding `kt/2` on the frame axis.
+
+use gemm::Parallelism;
+
+/// Shape of a spatial conv: `x [b, ci, f, h, w]`, weight `[co, ci, k, k]`, stride `s`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SpatialShape {
+    /// Batch.
+    pub b: usize,
+    /// Input channels.
+    pub ci: usize,
+    /// Frames.
+    pub f: usize,
+    /// Input height.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Output channels.
+    pub co: usize,
+    /// Kernel size (square, odd).
+    pub k: usize,
+    /// Spatial stride.
+    pub s: usize,
+}
+
+impl SpatialShape {
+    fn pad(&self) -> usize {
+        self.k / 2
+    }
+    /// Output height.
+    pub fn ho(&self) -> usize {
+        (self.h + 2 * self.pad() - self.k) / self.s + 1
+    }
+    /// Output width.
+    pub fn wo(&self) -> usize {
+        (self.w + 2 * self.pad() - self.k) / self.s + 1
+    }
+    /// Output columns per batch item (`F·Ho·Wo`).
+    fn n_out(&self) -> usize {
+        self.f * self.ho() * self.wo()
+    }
+    /// Rows of the im2col matrix (`Ci·k·k`).
+    fn rows(&self) -> usize {
+        self.ci * self.k * self.k
+    }
+    /// True when the conv is a plain per-pixel matmul (1×1, stride 1): no im2col needed.
+    fn is_pointwise(&self) -> bool {
+        self.k == 1 && self.s == 1
+    }
+    /// Elements of the input.
+    pub fn x_len(&self) -> usize {
+        self.b * self.ci * self.f * self.h * self.w
+    }
+    /// Elements of the output.
+    pub fn out_len(&self) -> usize {
+        self.b * self.co * self.n_out()
+    }
+}
+
+fn parallelism(m: usize, n: usize, k: usize) -> Parallelism {
+    if rayon::current_num_threads() > 1 && m.saturating_mul(n).saturating_mul(k) >= 1 << 21 {
+        Parallelism::Rayon(0)
+    } else {
+        Parallelism::None
+    }
+}
+
+/// Strided matrix view: element (r, c) at `ptr + r·rs + c·cs`.
+#[derive(Clone, Copy)]
+struct Mat {
+    ptr: *const f32,
+    rs: isize,
+    cs: isize,
+}
+
+/// `dst (m×n, strides dst_rs/dst_cs) (+)= lhs (m×k) · rhs (k×n)`; accumulates when `acc`.
+///
+/// # Safety
+/// Every view must address valid memory for its extent; `dst` must not alias `lhs` or `rhs`.
+#[allow(clippy::too_many_arguments)]
+unsafe fn mm(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_rs: isize,
+    dst_cs: isize,
+    acc: bool,
+    lhs: Mat,
+    rhs: Mat,
+) {
+    if m == 0 || n == 0 || k == 0 {
+        return;
+    }
+    // gemm: dst := alpha·dst + beta·lhs·rhs (alpha read only when read_dst).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst,
+            dst_cs,
+            dst_rs,
+            acc,
+            lhs.ptr,
+            lhs.cs,
+            lhs.rs,
+            rhs.ptr,
+            rhs.cs,
+            rhs.rs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism(m, n, k),
+        );
+    }
+}
+
+/// The output columns `[lo, hi)` of a row of length `n_out` (stride `s`, tap offset `d − p`)
+/// whose input index `o·s + d − p` falls inside `[0, n_in)`.
+fn valid_range(n_out: usize, n_in: usize, s: usize, d: usize, p: usize) -> (usize, usize) {
+    // o·s + d − p ≥ 0  ⇔  o ≥ ceil((p − d)/s)
+    let lo = if p > d { (p - d).div_ceil(s) } else { 0 };
+    // o·s + d − p ≤ n_in − 1  ⇔  o ≤ (n_in − 1 + p − d)/s
+    let hi = if n_in + p > d {
+        ((n_in - 1 + p - d) / s + 1).min(n_out)
+    } else {
+        0
+    };
+    (lo.min(hi), hi)
+}
+
+/// im2col of batch item `xb [Ci, F, H, W]` into `cols [Ci·k·k, F·Ho·Wo]`.
+fn im2col(sh: &SpatialShape, xb: &[f32], cols: &mut [f32]) {
+    let (k, s, p) = (sh.k, sh.s, sh.pad());
+    let (ho, wo) = (sh.ho(), sh.wo());
+    let n = sh.n_out();
+    for ci in 0..sh.ci {
+        for dy in 0..k {
+            let (ylo, yhi) = valid_range(ho, sh.h, s, dy, p);
+            for dx in 0..k {
+                let (xlo, xhi) = valid_range(wo, sh.w, s, dx, p);
+                let row = &mut cols[((ci * k + dy) * k + dx) * n..][..n];
+                for f in 0..sh.f {
+                    let plane = &xb[(ci * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
+                    let out = &mut row[f * ho * wo..][..ho * wo];
+                    for oy in 0..ho {
+                        let orow = &mut out[oy * wo..][..wo];
+                        if oy < ylo || oy >= yhi {
+                            orow.fill(0.0);
+                            continue;
+                        }
+                        let iy = oy * s + dy - p;
+                        let irow = &plane[iy * sh.w..][..sh.w];
+                        orow[..xlo].fill(0.0);
+                        orow[xhi..].fill(0.0);
+                        if s == 1 {
+                            let ix0 = xlo + dx - p;
+                            orow[xlo..xhi].copy_from_slice(&irow[ix0..ix0 + (xhi - xlo)]);
+                        } else {
+                            for (ox, o) in orow.iter_mut().enumerate().take(xhi).skip(xlo) {
+                                *o = irow[ox * s + dx - p];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adjoint of [`im2col`]: `dxb [Ci, F, H, W] += col2im(dcols)`.
+fn col2im(sh: &SpatialShape, dcols: &[f32], dxb: &mut [f32]) {
+    let (k, s, p) = (sh.k, sh.s, sh.pad());
+    let (ho, wo) = (sh.ho(), sh.wo());
+    let n = sh.n_out();
+    for ci in 0..sh.ci {
+        for dy in 0..k {
+            let (ylo, yhi) = valid_range(ho, sh.h, s, dy, p);
+            for dx in 0..k {
+                let (xlo, xhi) = valid_range(wo, sh.w, s, dx, p);
+                let row = &dcols[((ci * k + dy) * k + dx) * n..][..n];
+                for f in 0..sh.f {
+                    let plane = &mut dxb[(ci * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
+                    let src = &row[f * ho * wo..][..ho * wo];
+                    for oy in ylo..yhi {
+                        let iy = oy * s + dy - p;
+                        let irow = &mut plane[iy * sh.w..][..sh.w];
+                        let orow = &src[oy * wo..][..wo];
+                        if s == 1 {
+                            let ix0 = xlo + dx - p;
+                            for (d, g) in
+                                irow[ix0..ix0 + (xhi - xlo)].iter_mut().zip(&orow[xlo..xhi])
+                            {
+                                *d += g;
+                            }
+                        } else {
+                            for ox in xlo..xhi {
+                                irow[ox * s + dx - p] += orow[ox];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Per-frame k×k conv (stride `s`, padding k/2): `[B, Ci, F, H, W]` → `[B, Co, F, Ho, Wo]`.
+pub fn spatial_forward(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    assert_eq!(x.len(), sh.x_len(), "spatial conv: input length");
+    assert_eq!(w.len(), sh.co * sh.rows(), "spatial conv: weight length");
+    assert_eq!(bias.len(), sh.co, "spatial conv: bias length");
+    let (n, rows) = (sh.n_out(), sh.rows());
+    let mut out = vec![0.0f32; sh.out_len()];
+    let mut cols = if sh.is_pointwise() {
+        Vec::new()
+    } else {
+        vec![0.0f32; rows * n]
+    };
+    let x_per_b = sh.ci * sh.f * sh.h * sh.w;
+    for bi in 0..sh.b {
+        let xb = &x[bi * x_per_b..][..x_per_b];
+        let ob = &mut out[bi * sh.co * n..][..sh.co * n];
+        let rhs = if sh.is_pointwise() {
+            xb.as_ptr()
+        } else {
+            im2col(sh, xb, &mut cols);
+            cols.as_ptr()
+        };
+        // out_b [Co, N] = W [Co, rows] · cols [rows, N], then + bias (a write-only gemm is
+        // faster than accumulating onto a bias-filled output).
+        unsafe {
+            mm(
+                sh.co,
+                n,
+                rows,
+                ob.as_mut_ptr(),
+                n as isize,
+                1,
+                false,
+                Mat {
+                    ptr: w.as_ptr(),
+                    rs: rows as isize,
+                    cs: 1,
+                },
+                Mat {
+                    ptr: rhs,
+                    rs: n as isize,
+                    cs: 1,
+                },
+            );
+        }
+        for (o, row) in ob.chunks_exact_mut(n).enumerate() {
+            let b = bias[o];
+            row.iter_mut().for_each(|v| *v += b);
+        }
+    }
+    out
+}
+
+/// Gradients of [`spatial_forward`]: `(dx, dw, dbias)` given the output gradient `dy`.
+/// `dx` is `None` when `need_dx` is false (the input needs no gradient).
+///
+/// - `dW = Σ_b dY_b · cols_bᵀ`, computed as `dWᵀ = cols_b · dY_bᵀ` (the transposed operand
+///   gemm has to pack is then `dY`, 9·Ci/Co times smaller than `cols`);
+/// - `dx` for stride 1 is the "full" correlation of `dY` with the flipped kernel:
+///   `dx_b = W̃ · im2col(dY_b)` with `W̃[i, (o, ey, ex)] = W[o, i, k−1−ey, k−1−ex]` (a long-K
+///   gemm, no scatter); for stride > 1 it is `col2im(Wᵀ · dY_b)`.
+pub fn spatial_backward(
+    sh: &SpatialShape,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    need_dx: bool,
+) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    assert_eq!(
+        dy.len(),
+        sh.out_len(),
+        "spatial conv backward: gradient length"
+    );
+    let (n, rows) = (sh.n_out(), sh.rows());
+    let x_per_b = sh.ci * sh.f * sh.h * sh.w;
+    let mut dwt = vec![0.0f32; rows * sh.co];
+    let mut db = vec![0.0f32; sh.co];
+    let mut dx = need_dx.then(|| vec![0.0f32; sh.x_len()]);
+    let im2 = !sh.is_pointwise();
+    let mut cols = if im2 {
+        vec![0.0f32; rows * n]
+    } else {
+        Vec::new()
+    };
+    // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
+    let flipped = (need_dx && im2 && sh.s == 1).then(|| {
+        let k = sh.k;
+        let mut wf = vec![0.0f32; sh.ci * sh.co * k * k];
+        for o in 0..sh.co {
+            for i in 0..sh.ci {
+                for ey in 0..k {
+                    for ex in 0..k {
+                        wf[((i * sh.co + o) * k + ey) * k + ex] =
+                            w[((o * sh.ci + i) * k + (k - 1 - ey)) * k + (k - 1 - ex)];
+                    }
+                }
+            }
+        }
+        let dsh = SpatialShape {
+            ci: sh.co,
+            co: sh.ci,
+            ..*sh
+        };
+        (wf, dsh, vec![0.0f32; sh.co * k * k * n])
+    });
+    let mut flipped = flipped;
+    let mut dcols = if need_dx && im2 && flipped.is_none() {
+        vec![0.0f32; rows * n]
+    } else {
+        Vec::new()
+    };
+    for bi in 0..sh.b {
+        let xb = &x[bi * x_per_b..][..x_per_b];
+        let dyb = &dy[bi * sh.co * n..][..sh.co * n];
+        for (o, row) in dyb.chunks_exact(n).enumerate() {
+            db[o] += row.iter().sum::<f32>();
+        }
+        let cols_ptr = if im2 {
+            im2col(sh, xb, &mut cols);
+            cols.as_ptr()
+        } else {
+            xb.as_ptr()
+        };
+        // dWᵀ [rows, Co] += cols_b [rows, N] · dY_bᵀ [N, Co]
+        unsafe {
+            mm(
+                rows,
+                sh.co,
+                n,
+                dwt.as_mut_ptr(),
+                sh.co as isize,
+                1,
+                true,
+                Mat {
+                    ptr: cols_ptr,
+                    rs: n as isize,
+                    cs: 1,
+                },
+                Mat {
+                    ptr: dyb.as_ptr(),
+                    rs: 1,
+                    cs: n as isize,
+                },
+            );
+        }
+        let Some(dx) = dx.as_mut() else {
+            continue;
+        };
+        let dxb = &mut dx[bi * x_per_b..][..x_per_b];
+        if let Some((wf, dsh, dycols)) = flipped.as_mut() {
+            // dx_b [Ci, N] = W̃ [Ci, Co·k·k] · im2col(dY_b) [Co·k·k, N]  (stride 1: N = F·H·W)
+            im2col(dsh, dyb, dycols);
+            let kk = sh.co * sh.k * sh.k;
+            unsafe {
+                mm(
+                    sh.ci,
+                    n,
+                    kk,
+                    dxb.as_mut_ptr(),
+                    n as isize,
+                    1,
+                    false,
+                    Mat {
+                        ptr: wf.as_ptr(),
+                        rs: kk as isize,
+                        cs: 1,
+                    },
+                    Mat {
+                        ptr: dycols.as_ptr(),
+                        rs: n as isize,
+                        cs: 1,
+                    },
+                );
+            }
+            continue;
+        }
+        // dcols [rows, N] = Wᵀ [rows, Co] · dY_b [Co, N]; pointwise: straight into dx_b.
+        let dst = if im2 {
+            dcols.as_mut_ptr()
+        } else {
+            dxb.as_mut_ptr()
+        };
+        unsafe {
+            mm(
+                rows,
+                n,
+                sh.co,
+                dst,
+                n as isize,
+                1,
+                false,
+                Mat {
+                    ptr: w.as_ptr(),
+                    rs: 1,
+                    cs: rows as isize,
+                },
+                Mat {
+                    ptr: dyb.as_ptr(),
+                    rs: n as isize,
+                    cs: 1,
+                },
+            );
+        }
+        if im2 {
+            col2im(sh, &dcols, dxb);
+        }
+    }
+    // dW [Co, rows] = (dWᵀ)ᵀ
+    let mut dw = vec![0.0f32; sh.co * rows];
+    for r in 0..rows {
+        for o in 0..sh.co {
+            dw[o * rows + r] = dwt[r * sh.co + o];
+        }
+    }
+    (dx, dw, db)
+}
+
+/// Shape of a temporal conv: `x [b, c, f, p]`, weight `[c, c, kt]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TemporalShape {
+    /// Batch.
+    pub b: usize,
+    /// Channels (in = out).
+    pub c: usize,
+    /// Frames.
+    pub f: usize,
+    /// Pixels per frame (`H·W`).
+    pub p: usize,
+    /// Temporal kernel size (odd).
+    pub kt: usize,
+}
+
+impl TemporalShape {
+    /// Elements of input and output.
+    pub fn len(&self) -> usize {
+        self.b * self.c * self.f * self.p
+    }
+    /// True when the tensor is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// For tap `t`: the first output frame, the first input frame and the number of frames.
+    fn tap(&self, t: usize) -> Option<(usize, usize, usize)> {
+        let pad = self.kt / 2;
+        let (f0, g0) = if t >= pad { (0, t - pad) } else { (pad - t, 0) };
+        let len = self.f.saturating_sub(f0.max(g0));
+        (len > 0).then_some((f0, g0, len))
+    }
+}
+
+/// Conv1d over frames at every pixel: `out[o, f] = bias[o] + Σ_t Σ_i w[o, i, t]·x[i, f + t − kt/2]`.
+pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    assert_eq!(x.len(), sh.len(), "temporal conv: input length");
+    assert_eq!(w.len(), sh.c * sh.c * sh.kt, "temporal conv: weight length");
+    let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
+    let mut out = vec![0.0f32; sh.len()];
+    for bi in 0..sh.b {
+        let xb = &x[bi * c * fp..][..c * fp];
+        let ob = &mut out[bi * c * fp..][..c * fp];
+        for (o, row) in ob.chunks_exact_mut(fp).enumerate() {
+            row.fill(bias[o]);
+        }
+        for t in 0..kt {
+            let Some((f0, g0, len)) = sh.tap(t) else {
+                continue;
+            };
+            // out_b[:, f0..f0+len] += W_t [C, C] · x_b[:, g0..g0+len]
+            unsafe {
+                mm(
+                    c,
+                    len * sh.p,
+                    c,
+                    ob.as_mut_ptr().add(f0 * sh.p),
+                    fp as isize,
+                    1,
+                    true,
+                    Mat {
+                        ptr: w.as_ptr().add(t),
+                        rs: (c * kt) as isize,
+                        cs: kt as isize,
+                    },
+                    Mat {
+                        ptr: xb.as_ptr().add(g0 * sh.p),
+                        rs: fp as isize,
+                        cs: 1,
+                    },
+                );
+            }
+        }
+    }
+    out
+}
+
+/// Gradients of [`temporal_forward`]: `(dx, dw, dbias)`; `dx` only when `need_dx`.
+pub fn temporal_backward(
+    sh: &TemporalShape,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    need_dx: bool,
+) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    assert_eq!(
+        dy.len(),
+        sh.len(),
+        "temporal conv backward: gradient length"
+    );
+    let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
+    let mut dw = vec![0.0f32; c * c * kt];
+    let mut db = vec![0.0f32; c];
+    let mut dx = need_dx.then(|| vec![0.0f32; sh.len()]);
+    for bi in 0..sh.b {
+        let xb = &x[bi * c * fp..][..c * fp];
+        let dyb = &dy[bi * c * fp..][..c * fp];
+        for (o, row) in dyb.chunks_exact(fp).enumerate() {
+            db[o] += row.iter().sum::<f32>();
+        }
+        for t in 0..kt {
+            let Some((f0, g0, len)) = sh.tap(t) else {
+                continue;
+            };
+            // dW[:, :, t] += dY_b[:, f0..] · x_b[:, g0..]ᵀ   (m = o, n = i, k = len·P)
+            unsafe {
+                mm(
+                    c,
+                    c,
+                    len * sh.p,
+                    dw.as_mut_ptr().add(t),
+                    (c * kt) as isize,
+                    kt as isize,
+                    true,
+                    Mat {
+                        ptr: dyb.as_ptr().add(f0 * sh.p),
+                        rs: fp as isize,
+                        cs: 1,
+                    },
+                    Mat {
+                        ptr: xb.as_ptr().add(g0 * sh.p),
+                        rs: 1,
+                        cs: fp as isize,
+                    },
+                );
+            }
+            if let Some(dx) = dx.as_mut() {
+                let dxb = &mut dx[bi * c * fp..][..c * fp];
+                // dx_b[:, g0..] += W_tᵀ [C(i), C(o)] · dY_b[:, f0..]
+                unsafe {
+                    mm(
+                        c,
+                        len * sh.p,
+                        c,
+                        dxb.as_mut_ptr().add(g0 * sh.p),
+                        fp as isize,
+                        1,
+                        true,
+                        Mat {
+                            ptr: w.as_ptr().add(t),
+                            rs: kt as isize,
+                            cs: (c * kt) as isize,
+                        },
+                        Mat {
+                            ptr: dyb.as_ptr().add(f0 * sh.p),
+                            rs: fp as isize,
+                            cs: 1,
+                        },
+                    );
+                }
+            }
+        }
+    }
+    (dx, dw, db)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Direct-loop reference of the spatial conv (the definition, no im2col).
+    fn spatial_ref(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+        let (ho, wo, p) = (sh.ho(), sh.wo(), sh.pad() as isize);
+        let mut out = vec![0.0f32; sh.out_len()];
+        for b in 0..sh.b {
+            for o in 0..sh.co {
+                for f in 0..sh.f {
+                    for oy in 0..ho {
+                        for ox in 0..wo {
+                            let mut acc = bias[o] as f64;
+                            for i in 0..sh.ci {
+                                for dy in 0..sh.k {
+                                    for dx in 0..sh.k {
+                                        let iy = (oy * sh.s + dy) as isize - p;
+                                        let ix = (ox * sh.s + dx) as isize - p;
+                                        if iy < 0
+                                            || ix < 0
+                                            || iy >= sh.h as isize
+                                            || ix >= sh.w as isize
+                                        {
+                                            continue;
+                                        }
+                                        let xv = x[(((b * sh.ci + i) * sh.f + f) * sh.h
+                                            + iy as usize)
+                                            * sh.w
+                                            + ix as usize];
+                                        let wv = w[((o * sh.ci + i) * sh.k + dy) * sh.k + dx];
+                                        acc += (xv * wv) as f64;
+                                    }
+                                }
+                            }
+                            out[(((b * sh.co + o) * sh.f + f) * ho + oy) * wo + ox] = acc as f32;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn lcg(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+            })
+            .collect()
+    }
+
+    fn dot(a: &[f32], b: &[f32]) -> f64 {
+        a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    const SHAPES: [SpatialShape; 4] = [
+        SpatialShape {
+            b: 2,
+            ci: 3,
+            f: 2,
+            h: 5,
+            w: 7,
+            co: 4,
+            k: 3,
+            s: 1,
+        },
+        SpatialShape {
+            b: 1,
+            ci: 2,
+            f: 3,
+            h: 6,
+            w: 5,
+            co: 3,
+            k: 3,
+            s: 2,
+        },
+        SpatialShape {
+            b: 2,
+            ci: 4,
+            f: 1,
+            h: 3,
+            w: 4,
+            co: 5,
+            k: 1,
+            s: 1,
+        },
+        SpatialShape {
+            b: 1,
+            ci: 2,
+            f: 2,
+            h: 7,
+            w: 7,
+            co: 2,
+            k: 5,
+            s: 2,
+        },
+    ];
+
+    #[test]
+    fn spatial_forward_matches_the_direct_definition() {
+        for (i, sh) in SHAPES.iter().enumerate() {
+            let x = lcg(sh.x_len(), 1 + i as u64);
+            let w = lcg(sh.co * sh.rows(), 7 + i as u64);
+            let bias = lcg(sh.co, 9);
+            let got = spatial_forward(sh, &x, &w, &bias);
+            let want = spatial_ref(sh, &x, &w, &bias);
+            assert!(max_diff(&got, &want) < 1e-5, "{sh:?}");
+        }
+    }
+
+    /// The backward pass is the adjoint: ⟨dy, J·v⟩ = ⟨Jᵀ·dy, v⟩ for the input and the weight,
+    /// and the bias gradient is the sum of dy per channel.
+    #[test]
+    fn spatial_backward_is_the_adjoint_of_forward() {
+        for (i, sh) in SHAPES.iter().enumerate() {
+            let x = lcg(sh.x_len(), 11 + i as u64);
+            let w = lcg(sh.co * sh.rows(), 13 + i as u64);
+            let zero_b = vec![0.0; sh.co];
+            let dy = lcg(sh.out_len(), 17 + i as u64);
+            let (dx, dw, db) = spatial_backward(sh, &x, &w, &dy, true);
+            let dx = dx.expect("dx requested");
+            // Linear in x for fixed w (and in w for fixed x), so ⟨dy, conv(x, w)⟩ = ⟨dx, x⟩ = ⟨dw, w⟩.
+            let y = spatial_forward(sh, &x, &w, &zero_b);
+            let lhs = dot(&dy, &y);
+            assert!(
+                (lhs - dot(&dx, &x)).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{sh:?} dx"
+            );
+            assert!(
+                (lhs - dot(&dw, &w)).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{sh:?} dw"
+            );
+            let n = sh.n_out();
+            for o in 0..sh.co {
+                let want: f32 = (0..sh.b)
+                    .map(|b| dy[(b * sh.co + o) * n..][..n].iter().sum::<f32>())
+                    .sum();
+                assert!((db[o] - want).abs() < 1e-4, "{sh:?} db");
+            }
+            let (none, dw2, _) = spatial_backward(sh, &x, &w, &dy, false);
+            assert!(none.is_none());
+            assert_eq!(dw, dw2);
+        }
+    }
+
+    fn temporal_ref(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+        let pad = (sh.kt / 2) as isize;
+        let mut out = vec![0.0; sh.len()];
+        for b in 0..sh.b {
+            for o in 0..sh.c {
+                for f in 0..sh.f {
+                    for p in 0..sh.p {
+                        let mut acc = bias[o] as f64;
+                        for i in 0..sh.c {
+                            for t in 0..sh.kt {
+                                let g = f as isize + t as isize - pad;
+                                if g < 0 || g >= sh.f as isize {
+                                    continue;
+                                }
+                                acc += (w[(o * sh.c + i) * sh.kt + t]
+                                    * x[((b * sh.c + i) * sh.f + g as usize) * sh.p + p])
+                                    as f64;
+                            }
+                        }
+                        out[((b * sh.c + o) * sh.f + f) * sh.p + p] = acc as f32;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn temporal_forward_and_backward_match_the_definition() {
+        let shapes = [
+            TemporalShape {
+                b: 2,
+                c: 3,
+                f: 4,
+                p: 5,
+                kt: 3,
+            },
+            TemporalShape {
+                b: 1,
+                c: 2,
+                f: 1,
+                p: 3,
+                kt: 3,
+            },
+            TemporalShape {
+                b: 1,
+                c: 2,
+                f: 2,
+                p: 2,
+                kt: 5,
+            },
+        ];
+        for (i, sh) in shapes.iter().enumerate() {
+            let x = lcg(sh.len(), 21 + i as u64);
+            let w = lcg(sh.c * sh.c * sh.kt, 23 + i as u64);
+            let bias = lcg(sh.c, 29);
+            let got = temporal_forward(sh, &x, &w, &bias);
+            assert!(
+                max_diff(&got, &temporal_ref(sh, &x, &w, &bias)) < 1e-5,
+                "{sh:?}"
+            );
+
+            let dy = lcg(sh.len(), 31 + i as u64);
+            let (dx, dw, db) = temporal_backward(sh, &x, &w, &dy, true);
+            let dx = dx.expect("dx requested");
+            let y = temporal_forward(sh, &x, &w, &vec![0.0; sh.c]);
+            let lhs = dot(&dy, &y);
+            assert!(
+                (lhs - dot(&dx, &x)).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{sh:?} dx"
+            );
+            assert!(
+                (lhs - dot(&dw, &w)).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{sh:?} dw"
+            );
+            let fp = sh.f * sh.p;
+            for o in 0..sh.c {
+                let want: f32 = (0..sh.b)
+                    .map(|b| dy[(b * sh.c + o) * fp..][..fp].iter().sum::<f32>())
+                    .sum();
+                assert!((db[o] - want).abs() < 1e-4);
+            }
+        }
+    }
+}

@@ -1,0 +1,95 @@
+//! Fused CPU kernels for AVDC's factorized conv, as a burn backend extension.
+//!
+//! Why: on the flex CPU backend the factorized conv written with burn's generic ops (a
+//! `(1,k,k)` conv3d, then a matmul and shifted sums over frames) spent more time in layout copies
+//! than in arithmetic, forward and backward — the UNet's training step was 3–4× slower than
+//! PyTorch's on one thread. [`spatial_conv`] and [`temporal_conv`] run the same maths as
+//! im2col + gemm on contiguous memory ([`cpu`]) with a hand-written backward pass (the adjoint of
+//! the same index map), registered with burn's autodiff so gradients flow as for any burn op.
+//!
+//! Only the flex CPU backend (and autodiff over it) implements the extension; on every other
+//! device (Vulkan, wgpu, CUDA) [`is_supported`] is false and `model::conv` keeps the generic
+//! path, which is backend-agnostic.
+
+mod backends;
+pub mod cpu;
+
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Backend, DispatchDevice, backend_extension};
+use burn::tensor::{DType, Device, Tensor};
+
+/// The factorized-conv kernels. Shapes as in [`cpu`]; `stride` is the spatial stride.
+#[backend_extension(Flex, Autodiff)]
+pub trait FactorizedConvOps: Backend {
+    /// Per-frame k×k conv: `x [B, Ci, F, H, W]`, `weight [Co, Ci, k, k]`, `bias [Co]`.
+    fn spatial_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        stride: usize,
+    ) -> FloatTensor<Self>;
+
+    /// Gradients `(dx, dweight, dbias)` of [`FactorizedConvOps::spatial_conv`] for `grad`;
+    /// `dx` is an empty tensor unless `need_dx`.
+    fn spatial_conv_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        stride: usize,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Per-pixel conv over frames: `x [B, C, F, H, W]`, `weight [C, C, kt]`, `bias [C]`.
+    fn temporal_conv(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
+
+    /// Gradients `(dx, dweight, dbias)` of [`FactorizedConvOps::temporal_conv`] for `grad`;
+    /// `dx` is an empty tensor unless `need_dx`.
+    fn temporal_conv_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        need_dx: bool,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+}
+
+/// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
+pub fn is_supported(device: &Device, dtype: DType) -> bool {
+    if dtype != DType::F32 {
+        return false;
+    }
+    match device.as_dispatch() {
+        DispatchDevice::Flex(_) => true,
+        DispatchDevice::Autodiff(inner) => matches!(**inner, DispatchDevice::Flex(_)),
+        #[allow(unreachable_patterns)]
+        _ => false,
+    }
+}
+
+/// Per-frame k×k conv, padding k/2, spatial stride `stride`:
+/// `x [B, Ci, F, H, W]` → `[B, Co, F, Ho, Wo]`. Only where [`is_supported`].
+pub fn spatial_conv(x: Tensor<5>, weight: Tensor<4>, bias: Tensor<1>, stride: usize) -> Tensor<5> {
+    Tensor::from_dispatch(
+        <burn::backend::Dispatch as FactorizedConvOps>::spatial_conv(
+            x.into_dispatch(),
+            weight.into_dispatch(),
+            bias.into_dispatch(),
+            stride,
+        ),
+    )
+}
+
+/// Per-pixel conv over frames, zero padding kt/2: `x [B, C, F, H, W]` → same shape.
+/// Only where [`is_supported`].
+pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor<5> {
+    Tensor::from_dispatch(
+        <burn::backend::Dispatch as FactorizedConvOps>::temporal_conv(
+            x.into_dispatch(),
+            weight.into_dispatch(),
+            bias.into_dispatch(),
+        ),
+    )
+}
