@@ -296,12 +296,15 @@ impl UNetModel {
         tokens: Tensor<3>,
         mut trace: Option<&mut Trace>,
     ) -> Tensor<5> {
-        let sinusoid = self.timestep_embedding(t);
-        Trace::record(&mut trace, "timestep_sinusoid", &sinusoid);
-        let (l0, act, l2) = &self.time_embed;
-        let t_emb = l2.forward(act.forward(l0.forward(sinusoid)));
-        Trace::record(&mut trace, "time_embed", &t_emb);
+        let t_emb = self.time_embedding(t, trace.as_deref_mut());
+        let task_mean = self.task_embedding(tokens, trace.as_deref_mut());
+        self.forward_with_task(x, t_emb, task_mean, trace)
+    }
 
+    /// The text conditioning `[B, 4·mc]`: Perceiver over `tokens [B, L, D]`, the projection, the
+    /// mean over latents. It depends on the text only, so a sampler can compute it once for all
+    /// its denoising steps ([`crate::trainer::CachedText`]).
+    pub fn task_embedding(&self, tokens: Tensor<3>, mut trace: Option<&mut Trace>) -> Tensor<2> {
         let (perceiver, proj) = &self.task_attnpool;
         let latents = perceiver.forward(tokens);
         Trace::record(&mut trace, "perceiver_out", &latents);
@@ -309,6 +312,33 @@ impl UNetModel {
         Trace::record(&mut trace, "task_proj_tokens", &task_tokens);
         let task_mean = task_tokens.mean_dim(1).squeeze_dim::<2>(1);
         Trace::record(&mut trace, "task_mean", &task_mean);
+        task_mean
+    }
+
+    /// Width of the time and text embeddings (`4·model_channels`).
+    pub fn emb_channels(&self) -> usize {
+        4 * self.model_channels
+    }
+
+    /// The time embedding `[B, 4·mc]` of integer timesteps `t [B]` (sinusoid, then the MLP).
+    pub fn time_embedding(&self, t: Tensor<1, Int>, mut trace: Option<&mut Trace>) -> Tensor<2> {
+        let sinusoid = self.timestep_embedding(t);
+        Trace::record(&mut trace, "timestep_sinusoid", &sinusoid);
+        let (l0, act, l2) = &self.time_embed;
+        let t_emb = l2.forward(act.forward(l0.forward(sinusoid)));
+        Trace::record(&mut trace, "time_embed", &t_emb);
+        t_emb
+    }
+
+    /// The UNet body given the time embedding `t_emb` and the text conditioning `task_mean`
+    /// (both `[B, 4·mc]`): `x [B, C_in, F', H, W]` → `[B, 3, F', H, W]`.
+    pub fn forward_with_task(
+        &self,
+        x: Tensor<5>,
+        t_emb: Tensor<2>,
+        task_mean: Tensor<2>,
+        mut trace: Option<&mut Trace>,
+    ) -> Tensor<5> {
         let emb = t_emb + task_mean;
         Trace::record(&mut trace, "emb", &emb);
 

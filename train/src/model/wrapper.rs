@@ -115,6 +115,49 @@ impl AvdcUnet {
         mut trace: Option<&mut Trace>,
     ) -> Result<Tensor<4>, ShapeError> {
         self.check(&x_t, &x_cond, &t, &tokens)?;
+        let task = self.unet.task_embedding(tokens, trace.as_deref_mut());
+        Ok(self.body(x_t, x_cond, t, task, trace))
+    }
+
+    /// The text conditioning `[B, 4·mc]` of `tokens [B, L, D]` (Perceiver → projection → mean);
+    /// the part of the forward pass that a sampler can compute once per text.
+    pub fn task_embedding(&self, tokens: Tensor<3>) -> Result<Tensor<2>, ShapeError> {
+        self.check_tokens(&tokens, None)?;
+        Ok(self.unet.task_embedding(tokens, None))
+    }
+
+    /// [`Self::forward`] with the text conditioning already computed by
+    /// [`Self::task_embedding`] (`task [B, 4·mc]`). Same result as `forward` with its tokens.
+    pub fn forward_with_task(
+        &self,
+        x_t: Tensor<4>,
+        x_cond: Tensor<4>,
+        t: Tensor<1, Int>,
+        task: Tensor<2>,
+    ) -> Result<Tensor<4>, ShapeError> {
+        self.check_frames(&x_t, &x_cond, &t)?;
+        let b = x_t.dims()[0];
+        let [tb, td] = task.dims();
+        let want = self.unet.emb_channels();
+        if tb != b || td != want {
+            return Err(ShapeError::Mismatch {
+                tensor: "task",
+                found: task.dims().to_vec(),
+                expected: format!("[{b}, {want}]"),
+            });
+        }
+        Ok(self.body(x_t, x_cond, t, task, None))
+    }
+
+    /// Everything after the text conditioning: first-frame conditioning, time embedding, UNet.
+    fn body(
+        &self,
+        x_t: Tensor<4>,
+        x_cond: Tensor<4>,
+        t: Tensor<1, Int>,
+        task: Tensor<2>,
+        mut trace: Option<&mut Trace>,
+    ) -> Tensor<4> {
         let [b, c3f, h, w] = x_t.dims();
         let f = c3f / 3;
         let x5 = x_t.reshape([b, f, 3, h, w]).swap_dims(1, 2); // 'b (f c) h w -> b c f h w'
@@ -124,18 +167,18 @@ impl AvdcUnet {
             Conditioning::CatT => Tensor::cat(vec![cond, x5], 2),
         };
         Trace::record(&mut trace, "unet_input_5d", &input);
+        let t_emb = self.unet.time_embedding(t, trace.as_deref_mut());
         let out = self
             .unet
-            .forward_traced(input, t, tokens, trace.as_deref_mut());
+            .forward_with_task(input, t_emb, task, trace.as_deref_mut());
         let out = match self.conditioning {
             Conditioning::CatC => out,
             Conditioning::CatT => out.narrow(2, 1, f),
         };
         Trace::record(&mut trace, "unet_output_5d", &out);
-        // 'b c f h w -> b (f c) h w'
         let v = out.swap_dims(1, 2).reshape([b, 3 * f, h, w]);
         Trace::record(&mut trace, "output", &v);
-        Ok(v)
+        v
     }
 
     fn check(
@@ -144,6 +187,16 @@ impl AvdcUnet {
         x_cond: &Tensor<4>,
         t: &Tensor<1, Int>,
         tokens: &Tensor<3>,
+    ) -> Result<(), ShapeError> {
+        self.check_frames(x_t, x_cond, t)?;
+        self.check_tokens(tokens, Some(x_t.dims()[0]))
+    }
+
+    fn check_frames(
+        &self,
+        x_t: &Tensor<4>,
+        x_cond: &Tensor<4>,
+        t: &Tensor<1, Int>,
     ) -> Result<(), ShapeError> {
         let [b, c, h, w] = x_t.dims();
         let d = self.spatial_divisor;
@@ -175,8 +228,16 @@ impl AvdcUnet {
                 expected: format!("[{b}]"),
             });
         }
+        Ok(())
+    }
+
+    /// `tokens [B, L, D]` with 1 ≤ L ≤ the Perceiver's positions and D the token width; `B` must
+    /// equal `batch` when given.
+    fn check_tokens(&self, tokens: &Tensor<3>, batch: Option<usize>) -> Result<(), ShapeError> {
         let [tb, tl, td] = tokens.dims();
-        if tb != b || tl == 0 || tl > self.max_text_len || td != self.token_width {
+        let b_ok = batch.is_none_or(|b| b == tb);
+        if !b_ok || tb == 0 || tl == 0 || tl > self.max_text_len || td != self.token_width {
+            let b = batch.map_or("B".to_string(), |b| b.to_string());
             return Err(ShapeError::Mismatch {
                 tensor: "tokens",
                 found: tokens.dims().to_vec(),

@@ -121,8 +121,9 @@ pub fn bench(
         device,
     );
     let t0 = Instant::now();
+    let cached = super::CachedText::new(&eval_model);
     let out = diffusion.ddim_sample(
-        &eval_model,
+        &cached,
         [batch, 3 * f, h, w],
         xc,
         tokens,

@@ -3,6 +3,7 @@
 use avdc_text::TextEmbedder;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::CachedText;
 use super::TrainError;
 use crate::diffusion::{DiffusionRng, GaussianDiffusion};
 use crate::model::AvdcUnet;
@@ -29,6 +30,8 @@ pub fn generate(
     let tokens = embedder.embed_tensor(texts, device)?;
     let mut rng = DiffusionRng::new(seed);
     let shape = [b, 3 * frames, h, w];
+    // The text conditioning is computed once, not at every denoising step (same result).
+    let model = &CachedText::new(model);
     let out = if steps >= diffusion.timesteps() {
         diffusion.p_sample_loop(model, shape, xc, tokens, guidance, &mut rng, false)?
     } else {

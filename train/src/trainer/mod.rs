@@ -26,6 +26,7 @@ pub mod text;
 use std::path::PathBuf;
 
 pub use config::{RunConfig, RunConfigError};
+pub use denoise::CachedText;
 pub use device::{DeviceError, parse_device};
 pub use run::{ConfigSource, StopReason, TrainOptions, TrainOutcome, train};
 pub use signals::StopFlag;
