@@ -313,20 +313,23 @@ impl SourceReader for VideosReader {
                             ),
                         });
                     }
-                    loaded.videos.push(VideoRecord {
-                        video_id: id.clone(),
-                        episode_id: id,
-                        source: "videos".into(),
-                        source_path: rel.clone(),
-                        task: clip.caption,
-                        text_source: clip.text_source,
-                        camera: "video".into(),
-                        fps,
-                        frames: d.frames,
-                        actions: None,
-                        states: None,
-                        extra: Some(Value::Object(extra)),
-                    });
+                    loaded.push_encoded(
+                        VideoRecord {
+                            video_id: id.clone(),
+                            episode_id: id,
+                            source: "videos".into(),
+                            source_path: rel.clone(),
+                            task: clip.caption,
+                            text_source: clip.text_source,
+                            camera: "video".into(),
+                            fps,
+                            frames: d.frames,
+                            actions: None,
+                            states: None,
+                            extra: Some(Value::Object(extra)),
+                        },
+                        d.crc32c,
+                    );
                 }
                 Err(e) => loaded.rejects.push(Reject {
                     path: id,

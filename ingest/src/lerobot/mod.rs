@@ -386,20 +386,23 @@ impl SourceReader for LerobotReader {
                 .or(meta.fps)
                 .or(info.fps)
                 .map(|f| f as f32);
-            loaded.videos.push(VideoRecord {
-                video_id: format!("{}/{}", episode_key(ep.index), cam.key),
-                episode_id: episode_key(ep.index),
-                source: "lerobot".into(),
-                source_path: cam.file.to_string_lossy().replace('\\', "/"),
-                task: task.clone(),
-                text_source: TextSource::Tasks,
-                camera: cam.key.clone(),
-                fps,
-                frames: d.frames,
-                actions: rows.actions.clone(),
-                states: rows.states.clone(),
-                extra: Some(Value::Object(extra)),
-            });
+            loaded.push_encoded(
+                VideoRecord {
+                    video_id: format!("{}/{}", episode_key(ep.index), cam.key),
+                    episode_id: episode_key(ep.index),
+                    source: "lerobot".into(),
+                    source_path: cam.file.to_string_lossy().replace('\\', "/"),
+                    task: task.clone(),
+                    text_source: TextSource::Tasks,
+                    camera: cam.key.clone(),
+                    fps,
+                    frames: d.frames,
+                    actions: rows.actions.clone(),
+                    states: rows.states.clone(),
+                    extra: Some(Value::Object(extra)),
+                },
+                d.crc32c,
+            );
         }
         loaded
     }

@@ -2,9 +2,11 @@
 //!
 //! Why this shape:
 //! - **Deterministic bytes.** Units are discovered in sorted order and written strictly in that order, whatever
-//!   `--jobs` is: `jobs` rayon workers take units from a shared counter and park their results in a reorder
+//!   `--jobs` is: `jobs` worker threads take units from a shared counter and park their results in a reorder
 //!   buffer; the writer (the calling thread) takes them by index. The buffer holds at most `4 × jobs` units, so
-//!   memory stays bounded however large the input is.
+//!   memory stays bounded however large the input is. A unit's per-frame work (decode, verify, compress) runs
+//!   in parallel on a rayon pool of `jobs` threads, results kept in frame order (`work.rs` says why the
+//!   workers are not rayon jobs themselves).
 //! - **Kill safety.** Shards are written as `*.arrow.tmp` and renamed; `progress.json` is rewritten after each
 //!   shard; `manifest.json` is written last. A folder without a manifest is unfinished and every reader refuses it.
 //! - **Resume.** `--resume` re-verifies the shards listed in `progress.json` by sha256 and continues after the last
@@ -16,6 +18,7 @@
 
 pub mod process;
 pub mod state;
+mod work;
 mod write;
 
 use std::collections::{BTreeMap, HashMap};
@@ -35,13 +38,14 @@ use avdc_datasets::shard::{
 use avdc_datasets::{ShardEntry, ShardError};
 use sha2::{Digest, Sha256};
 
-pub use process::{CodecChoice, FrameOptions, Processed, process_video};
+pub use process::{CodecChoice, FrameOptions, Processed, process_loaded, process_video};
 pub use state::{
     PROGRESS_FILE, Progress, ShardDone, parse_shard_of, part_range, shard_of_from_env,
 };
 
 use crate::registry::{self, ReaderOptions};
-use crate::source::{Reject, SourceReader, Unit, Warning};
+use crate::source::{Reject, SourceReader, Unit};
+use work::{Reorder, Work};
 
 /// Tool version recorded in manifests.
 pub const TOOL_VERSION: &str = env!("CARGO_PKG_VERSION");
@@ -298,42 +302,6 @@ fn digest(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }
 
-/// The result of loading and processing one unit.
-struct UnitResult {
-    videos: Vec<Processed>,
-    rejects: Vec<Reject>,
-    warnings: Vec<Warning>,
-}
-
-fn run_unit(reader: &dyn SourceReader, unit: &Unit, frames: &FrameOptions) -> UnitResult {
-    let loaded = reader.load(unit);
-    let mut res = UnitResult {
-        videos: Vec::new(),
-        rejects: loaded.rejects,
-        warnings: loaded.warnings,
-    };
-    for rec in loaded.videos {
-        match process_video(rec, frames) {
-            Ok(p) => {
-                res.warnings.extend(p.warnings.iter().cloned());
-                res.videos.push(p);
-            }
-            Err(r) => res.rejects.push(r),
-        }
-    }
-    res
-}
-
-/// Reorder buffer shared by the workers and the writer.
-struct Reorder {
-    slots: Mutex<BTreeMap<usize, UnitResult>>,
-    ready: Condvar,
-    /// Index of the next unit the writer will take (workers wait while `i >= taken + window`).
-    taken: Mutex<usize>,
-    room: Condvar,
-    abort: AtomicBool,
-}
-
 /// Prepares the output folder: lock, refuse foreign states, and return the resume record (if resuming).
 fn prepare_out(cfg: &IngestConfig) -> Result<(File, Option<Progress>), IngestError> {
     let out = &cfg.out;
@@ -542,81 +510,57 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     );
 
     let total = units.len();
-    let window = 4 * cfg.jobs;
-    let reorder = Reorder {
-        slots: Mutex::new(BTreeMap::new()),
-        ready: Condvar::new(),
-        taken: Mutex::new(start_unit),
-        room: Condvar::new(),
-        abort: AtomicBool::new(false),
+    let work = Work {
+        units,
+        frames: &cfg.frames,
+        next: AtomicUsize::new(start_unit),
+        window: 4 * cfg.jobs,
+        reorder: Reorder {
+            slots: Mutex::new(BTreeMap::new()),
+            ready: Condvar::new(),
+            taken: Mutex::new(start_unit),
+            room: Condvar::new(),
+            abort: AtomicBool::new(false),
+        },
+        pool: rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.jobs)
+            .thread_name(|i| format!("avdc-ingest-pool-{i}"))
+            .build()
+            .map_err(|e| IngestError::Usage(format!("--jobs {}: {e}", cfg.jobs)))?,
     };
-    let next = AtomicUsize::new(start_unit);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(cfg.jobs)
-        .thread_name(|i| format!("avdc-ingest-{i}"))
-        .build()
-        .map_err(|e| IngestError::Usage(format!("--jobs {}: {e}", cfg.jobs)))?;
     let mut reporter = state::Reporter::new(total as u64, cfg.quiet);
     let mut new_shards = 0usize;
 
-    let result: Result<(), IngestError> = pool.in_place_scope(|scope| {
-        for _ in 0..cfg.jobs {
-            scope.spawn(|_| {
-                loop {
-                    if reorder.abort.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    if i >= total {
-                        break;
-                    }
-                    {
-                        let mut taken = reorder.taken.lock().unwrap_or_else(|p| p.into_inner());
-                        while i >= *taken + window && !reorder.abort.load(Ordering::Relaxed) {
-                            taken = reorder.room.wait(taken).unwrap_or_else(|p| p.into_inner());
-                        }
-                    }
-                    let (reader, unit) = &units[i];
-                    let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        run_unit(*reader, unit, &cfg.frames)
-                    }))
-                    .unwrap_or_else(|panic| {
-                        let msg = panic
-                            .downcast_ref::<String>()
-                            .cloned()
-                            .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                            .unwrap_or_default();
-                        UnitResult {
-                            videos: vec![],
-                            rejects: vec![Reject {
-                                path: unit.key.clone(),
-                                reason: format!("reader `{}` panicked: {msg}", reader.name()),
-                            }],
-                            warnings: vec![],
-                        }
-                    });
-                    reorder
-                        .slots
-                        .lock()
-                        .unwrap_or_else(|p| p.into_inner())
-                        .insert(i, res);
-                    reorder.ready.notify_all();
-                }
-            });
+    let result: Result<(), IngestError> = std::thread::scope(|scope| {
+        let reorder = &work.reorder;
+        let mut outcome = Ok(());
+        for k in 0..cfg.jobs {
+            let spawned = std::thread::Builder::new()
+                .name(format!("avdc-ingest-{k}"))
+                .spawn_scoped(scope, || work.worker());
+            if let Err(e) = spawned {
+                outcome = Err(IngestError::Usage(format!(
+                    "--jobs {}: could not start worker thread {k}: {e}",
+                    cfg.jobs
+                )));
+                break;
+            }
         }
-        let outcome = write::write_in_order(
-            cfg,
-            units.len(),
-            start_unit,
-            skip_videos,
-            &reorder,
-            &mut writer,
-            &mut progress,
-            &mut metas,
-            &mut seen,
-            &mut reporter,
-            &mut new_shards,
-        );
+        if outcome.is_ok() {
+            outcome = write::write_in_order(
+                cfg,
+                units.len(),
+                start_unit,
+                skip_videos,
+                reorder,
+                &mut writer,
+                &mut progress,
+                &mut metas,
+                &mut seen,
+                &mut reporter,
+                &mut new_shards,
+            );
+        }
         reorder.abort.store(true, Ordering::SeqCst);
         reorder.room.notify_all();
         outcome

@@ -1,8 +1,12 @@
 //! Per-video frame work: verification, optional crop/resize, and conversion to the shard codec.
 //!
-//! Why every frame is decoded even in passthrough: a dataset must never hold a frame that fails at training
-//! time, so ingest proves each frame decodes (with the same decoder the readers use, [`avdc_datasets::codec`]) and
-//! that all frames of a video share one size; the decoded pixels are then dropped and the source bytes stored.
+//! Why every source frame is decoded even in passthrough: a dataset must never hold a frame that fails at
+//! training time, so ingest proves each frame decodes (with the same decoder the readers use,
+//! [`avdc_datasets::codec`]) and that all frames of a video share one size; the decoded pixels are then dropped
+//! and the source bytes stored. Frames a video reader encoded itself from the pixels ffmpeg decoded
+//! ([`FrameOrigin::Encoded`]) are the exception: they decode by construction, and decoding them again cost more
+//! than the video decode itself, so they are checked by header (pass 1) and by the CRC-32C recorded when they
+//! were encoded. Each frame is decoded at most once, and the per-frame work runs in parallel.
 //!
 //! Codec choice (`--codec` absent = passthrough):
 //! - all frames PNG → `png`, source bytes kept; all JPEG → `jpeg` with quality 0 ("source bytes kept");
@@ -20,8 +24,10 @@ use avdc_datasets::codec::{self, EncodedKind};
 use avdc_datasets::{Codec, Frame, VideoRecord};
 use image::RgbImage;
 use image::imageops::FilterType;
+use rayon::prelude::*;
 
-use crate::source::{Reject, Warning};
+use crate::source::{FrameOrigin, Reject, Warning};
+use crate::video::decode::frame_crc32c;
 
 /// `--codec` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -159,8 +165,20 @@ fn encode(img: RgbImage, codec: Codec) -> Result<Frame, String> {
     })
 }
 
-/// Verifies, transforms and encodes one video. A failure rejects the video with a reason naming the frame file.
-pub fn process_video(mut rec: VideoRecord, opts: &FrameOptions) -> Result<Processed, Reject> {
+/// Verifies, transforms and encodes one video whose frames are source bytes ([`FrameOrigin::Source`]: every
+/// frame is decoded once). A failure rejects the video with a reason naming the frame file.
+pub fn process_video(rec: VideoRecord, opts: &FrameOptions) -> Result<Processed, Reject> {
+    process_loaded(rec, &FrameOrigin::Source, opts)
+}
+
+/// [`process_video`] for a video of the given origin: frames the reader encoded itself
+/// ([`FrameOrigin::Encoded`]) and that are stored as they are are checked by header and CRC-32C, not decoded.
+/// Frames are worked on in parallel on the current rayon pool; the result does not depend on its size.
+pub fn process_loaded(
+    mut rec: VideoRecord,
+    origin: &FrameOrigin,
+    opts: &FrameOptions,
+) -> Result<Processed, Reject> {
     let reject = |path: String, reason: String| Reject { path, reason };
     if escapes(&rec.video_id) || escapes(&rec.source_path) || escapes(&rec.episode_id) {
         return Err(reject(
@@ -247,36 +265,75 @@ pub fn process_video(mut rec: VideoRecord, opts: &FrameOptions) -> Result<Proces
             Codec::Png
         }
     };
-    // Pass 2: full decode of every frame (verification), then keep or re-encode.
-    let frames = std::mem::take(&mut rec.frames);
-    let mut out = Vec::with_capacity(frames.len());
-    for (t, (f, kind)) in frames.into_iter().zip(kinds).enumerate() {
-        let keep = !transforming
-            && matches!(
-                (kind, codec),
-                (Some(EncodedKind::Png), Codec::Png)
-                    | (Some(EncodedKind::Jpeg), Codec::Jpeg { quality: 0 })
-                    | (None, Codec::Raw)
-            );
-        let img = match &f {
-            Frame::Encoded(bytes) => {
-                codec::decode_rgb8(bytes).map_err(|e| reject(frame_name(&rec, t), e.to_string()))?
-            }
-            Frame::Rgb8 {
-                width,
-                height,
-                data,
-            } if !keep => codec::raw_rgb8(data, *width, *height)
-                .map_err(|e| reject(frame_name(&rec, t), e.to_string()))?,
-            Frame::Rgb8 { .. } => RgbImage::new(0, 0),
-        };
-        if keep {
-            out.push(f);
-        } else {
-            out.push(
-                encode(transform(img, opts), codec).map_err(|e| reject(frame_name(&rec, t), e))?,
-            );
+    // Pass 2, in parallel over frames (results collected in frame order, and the first failing frame in order
+    // is the one reported, so the outcome does not depend on the thread count):
+    // - a frame this crate encoded itself and keeps as it is: its CRC-32C must match the one recorded at encode
+    //   time (no decode: the bytes came out of our encoder, so they decode by construction);
+    // - a source frame kept as it is: decoded once (verification), the pixels dropped, the bytes kept;
+    // - anything else: decoded (or taken as raw pixels), transformed, encoded in the shard codec.
+    let crcs = match origin {
+        FrameOrigin::Source => None,
+        FrameOrigin::Encoded { crc32c } if crc32c.len() == rec.frames.len() => Some(crc32c),
+        FrameOrigin::Encoded { crc32c } => {
+            return Err(reject(
+                rec.source_path.clone(),
+                format!(
+                    "the reader recorded {} frame checksums for {} frames",
+                    crc32c.len(),
+                    rec.frames.len()
+                ),
+            ));
         }
+    };
+    let frames = std::mem::take(&mut rec.frames);
+    let done: Vec<Result<Frame, Reject>> = frames
+        .into_par_iter()
+        .zip(kinds)
+        .enumerate()
+        .map(|(t, (f, kind))| {
+            let keep = !transforming
+                && matches!(
+                    (kind, codec),
+                    (Some(EncodedKind::Png), Codec::Png)
+                        | (Some(EncodedKind::Jpeg), Codec::Jpeg { quality: 0 })
+                        | (None, Codec::Raw)
+                );
+            let fail = |reason: String| reject(frame_name(&rec, t), reason);
+            if keep {
+                match (crcs, &f) {
+                    (Some(crcs), _) => {
+                        let got = frame_crc32c(&f);
+                        if got != crcs[t] {
+                            return Err(fail(format!(
+                                "frame bytes changed after encoding (crc32c {got:08x}, encoded as {:08x})",
+                                crcs[t]
+                            )));
+                        }
+                    }
+                    (None, Frame::Encoded(bytes)) => {
+                        codec::decode_rgb8(bytes).map_err(|e| fail(e.to_string()))?;
+                    }
+                    // Raw pixels kept as raw: pass 1 checked their length, there is nothing to decode.
+                    (None, Frame::Rgb8 { .. }) => {}
+                }
+                return Ok(f);
+            }
+            let img = match &f {
+                Frame::Encoded(bytes) => codec::decode_rgb8(bytes),
+                Frame::Rgb8 {
+                    width,
+                    height,
+                    data,
+                } => codec::raw_rgb8(data, *width, *height),
+            }
+            .map_err(|e| fail(e.to_string()))?;
+            drop(f);
+            encode(transform(img, opts), codec).map_err(fail)
+        })
+        .collect();
+    let mut out = Vec::with_capacity(done.len());
+    for f in done {
+        out.push(f?);
     }
     rec.frames = out;
     Ok(Processed {

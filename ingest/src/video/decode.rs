@@ -7,6 +7,11 @@
 //! (rayon) into the frame codec — PNG by default. Memory is therefore the encoded video plus a few raw frames
 //! (`Raw` keeps RGB8, so there memory is the decoded size: use it only with small frames). Decoding and
 //! compression overlap because ffmpeg keeps decoding into the pipe while a batch is compressed.
+//!
+//! Verification: the frames are encoded here from the pixels ffmpeg produced, so they are valid by construction
+//! and the pipeline does not decode them again; it checks the CRC-32C recorded for each frame in [`Decoded`]
+//! instead. What can be wrong is the *video*: ffmpeg exits 0 on a truncated or damaged file after decoding what
+//! it could, so any error it prints (it runs at `-loglevel error`) fails the clip with ffmpeg's message.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -22,6 +27,11 @@ use super::{VideoError, ffmpeg_program, spawn_error};
 
 /// Raw frames buffered between the pipe reader and the compressor.
 pub const QUEUE_FRAMES: usize = 8;
+
+/// Capacity asked for the pipe ffmpeg writes frames into (Linux; the default is 64 KiB, and 1 MiB is the
+/// unprivileged limit `/proc/sys/fs/pipe-max-size` ships with). A 1080p RGB frame is 6 MB, so with the default
+/// every frame costs ~95 wake-ups of each side; the larger pipe cut the time to stream a 1080p video by 15–35 %.
+pub const PIPE_BYTES: usize = 1 << 20;
 
 /// Half-width of the timestamp tolerance used for clip windows (LeRobot's `tolerance_s` is 1e-4).
 pub const WINDOW_TOLERANCE_S: f64 = 1e-4;
@@ -119,6 +129,41 @@ pub fn ffmpeg_args(
     a
 }
 
+/// Lines of ffmpeg's error output quoted in a [`VideoError::Decode`].
+const ERROR_LINES: usize = 3;
+
+/// The first `n` non-empty lines of `msg`, joined with ` | `, with a count of the lines left out.
+fn first_lines(msg: &str, n: usize) -> String {
+    let lines: Vec<&str> = msg
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let mut out = lines[..lines.len().min(n)].join(" | ");
+    if lines.len() > n {
+        out.push_str(&format!(" (and {} more lines)", lines.len() - n));
+    }
+    out
+}
+
+/// Asks for a [`PIPE_BYTES`] pipe; where that is refused (an older kernel, a lower limit) the default stays.
+#[cfg(target_os = "linux")]
+fn widen_pipe(out: &ChildStdout) {
+    use std::os::fd::AsRawFd;
+    // SAFETY: `fcntl(F_SETPIPE_SZ)` on a pipe descriptor this process owns (kept open by `out`) only changes the
+    // pipe's capacity; it touches no memory of ours, and its failure is harmless (the capacity stays).
+    let _ = unsafe {
+        libc::fcntl(
+            out.as_raw_fd(),
+            libc::F_SETPIPE_SZ,
+            PIPE_BYTES as libc::c_int,
+        )
+    };
+}
+
+#[cfg(not(target_os = "linux"))]
+fn widen_pipe(_out: &ChildStdout) {}
+
 impl FrameStream {
     /// Starts decoding `path` (already probed as `info`).
     pub fn open(
@@ -139,6 +184,9 @@ impl FrameStream {
             .spawn()
             .map_err(|e| spawn_error(&program, e))?;
         let stdout = child.stdout.take();
+        if let Some(out) = &stdout {
+            widen_pipe(out);
+        }
         let stderr = child.stderr.take().map(|mut s| {
             std::thread::spawn(move || {
                 let mut msg = String::new();
@@ -195,7 +243,8 @@ impl FrameStream {
         Ok(true)
     }
 
-    /// Waits for ffmpeg and turns a failed exit into an error carrying ffmpeg's message.
+    /// Waits for ffmpeg; a failed exit, or any error ffmpeg printed (a truncated or damaged file decodes with
+    /// exit status 0), becomes an error carrying ffmpeg's message.
     pub fn finish(mut self) -> Result<(), VideoError> {
         self.stdout = None;
         self.finished = true;
@@ -210,6 +259,14 @@ impl FrameStream {
             .unwrap_or_default();
         if !status.success() {
             return Err(self.decode_err(format!("ffmpeg exited with {status}: {}", msg.trim())));
+        }
+        // ffmpeg runs at `-loglevel error` and exits 0 on a truncated or damaged file after decoding what it
+        // could (concealed or missing frames): anything it printed means the clip is not the recording.
+        if !msg.trim().is_empty() {
+            return Err(self.decode_err(format!(
+                "ffmpeg reported errors (the file is truncated or damaged): {}",
+                first_lines(&msg, ERROR_LINES)
+            )));
         }
         Ok(())
     }
@@ -229,10 +286,21 @@ impl Drop for FrameStream {
 pub struct Decoded {
     /// The frames in order, in the requested [`FrameEncoding`].
     pub frames: Vec<Frame>,
+    /// CRC-32C of each frame's stored bytes ([`frame_crc32c`]), computed right after encoding: the pipeline
+    /// checks it instead of decoding frames it knows to be valid (see [`crate::source::FrameOrigin`]).
+    pub crc32c: Vec<u32>,
     /// Output width.
     pub width: u32,
     /// Output height.
     pub height: u32,
+}
+
+/// CRC-32C of a frame's stored bytes (the encoded bytes, or the RGB8 pixels of a raw frame).
+pub fn frame_crc32c(frame: &Frame) -> u32 {
+    match frame {
+        Frame::Encoded(bytes) => crc32c::crc32c(bytes),
+        Frame::Rgb8 { data, .. } => crc32c::crc32c(data),
+    }
 }
 
 /// Compresses one RGB8 frame (`Raw` keeps the buffer as the frame).
@@ -299,6 +367,7 @@ pub fn decode_video(
     let (width, height, nbytes) = (stream.width, stream.height, stream.frame_bytes());
     let batch = (rayon::current_num_threads() * 2).max(2);
     let mut frames: Vec<Frame> = Vec::new();
+    let mut crcs: Vec<u32> = Vec::new();
     let (tx, rx) = mpsc::sync_channel::<Vec<u8>>(QUEUE_FRAMES);
     // Compressed frames' raw buffers go back to the reader, so steady state allocates nothing.
     let (ret_tx, ret_rx) = mpsc::channel::<Vec<u8>>();
@@ -321,34 +390,42 @@ pub fn decode_video(
             }
         });
         let mut pending: Vec<Vec<u8>> = Vec::with_capacity(batch);
-        let compress =
-            |pending: &mut Vec<Vec<u8>>, frames: &mut Vec<Frame>| -> Result<(), VideoError> {
-                let first = frames.len();
-                let done: Vec<Result<Frame, String>> = pending
-                    .par_drain(..)
-                    .map(|rgb| match enc {
+        let compress = |pending: &mut Vec<Vec<u8>>,
+                        frames: &mut Vec<Frame>,
+                        crcs: &mut Vec<u32>|
+         -> Result<(), VideoError> {
+            let first = frames.len();
+            let done: Vec<Result<(Frame, u32), String>> = pending
+                .par_drain(..)
+                .map(|rgb| {
+                    let frame = match enc {
                         FrameEncoding::Raw => encode_frame(rgb, width, height, enc),
                         _ => {
                             let out = compress_rgb(&rgb, width, height, enc).map(Frame::Encoded);
                             let _ = ret_tx.send(rgb);
                             out
                         }
-                    })
-                    .collect();
-                for (i, f) in done.into_iter().enumerate() {
-                    frames.push(f.map_err(|reason| VideoError::Image {
-                        path: path.to_path_buf(),
-                        frame: first + i,
-                        reason,
-                    })?);
-                }
-                Ok(())
-            };
+                    }?;
+                    let crc = frame_crc32c(&frame);
+                    Ok((frame, crc))
+                })
+                .collect();
+            for (i, f) in done.into_iter().enumerate() {
+                let (frame, crc) = f.map_err(|reason| VideoError::Image {
+                    path: path.to_path_buf(),
+                    frame: first + i,
+                    reason,
+                })?;
+                frames.push(frame);
+                crcs.push(crc);
+            }
+            Ok(())
+        };
         let mut own = Ok(());
         for buf in rx.iter() {
             pending.push(buf);
             if pending.len() == batch
-                && let Err(e) = compress(&mut pending, &mut frames)
+                && let Err(e) = compress(&mut pending, &mut frames, &mut crcs)
             {
                 own = Err(e);
                 break;
@@ -363,7 +440,7 @@ pub fn decode_video(
         });
         own?;
         read?;
-        compress(&mut pending, &mut frames)
+        compress(&mut pending, &mut frames, &mut crcs)
     });
     result?; // on error, dropping `stream` kills ffmpeg
     stream.finish()?;
@@ -379,6 +456,7 @@ pub fn decode_video(
     }
     Ok(Decoded {
         frames,
+        crc32c: crcs,
         width,
         height,
     })
