@@ -47,6 +47,9 @@ pub struct ReaderEntry {
     pub generic: bool,
     /// Constructor.
     pub construct: Construct,
+    /// For readers whose construction is costly (the video readers run `ffmpeg -version`): a cheap layout check
+    /// that auto-detection runs first, so other datasets never pay for the construction.
+    pub claims: Option<fn(&std::path::Path) -> bool>,
 }
 
 impl std::fmt::Debug for ReaderEntry {
@@ -84,26 +87,31 @@ pub const READERS: &[ReaderEntry] = &[
         name: "metaworld",
         generic: false,
         construct: |_| Ok(Box::new(MetaworldReader)),
+        claims: None,
     },
     ReaderEntry {
         name: "ithor",
         generic: false,
         construct: |_| Ok(Box::new(IthorReader)),
+        claims: None,
     },
     ReaderEntry {
         name: "bridge_raw",
         generic: false,
         construct: |_| Ok(Box::new(crate::bridge_raw::BridgeRawReader)),
+        claims: None,
     },
     ReaderEntry {
         name: "bridge_numpy",
         generic: false,
         construct: |_| Ok(Box::new(crate::bridge_numpy::BridgeNumpyReader)),
+        claims: None,
     },
     ReaderEntry {
         name: "rlds",
         generic: false,
         construct: |_| Ok(Box::new(RldsReader::new())),
+        claims: None,
     },
     ReaderEntry {
         name: "lerobot",
@@ -113,6 +121,7 @@ pub const READERS: &[ReaderEntry] = &[
                 .map(|r| Box::new(r) as Box<dyn SourceReader>)
                 .map_err(|e| e.to_string())
         },
+        claims: Some(crate::lerobot::LerobotReader::looks_like),
     },
     ReaderEntry {
         name: "videos",
@@ -122,6 +131,7 @@ pub const READERS: &[ReaderEntry] = &[
                 .map(|r| Box::new(r) as Box<dyn SourceReader>)
                 .map_err(|e| e.to_string())
         },
+        claims: None,
     },
     ReaderEntry {
         name: "frames",
@@ -131,6 +141,7 @@ pub const READERS: &[ReaderEntry] = &[
                 fps: o.fps,
             })))
         },
+        claims: None,
     },
 ];
 

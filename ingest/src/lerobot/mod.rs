@@ -83,6 +83,15 @@ pub struct LerobotReader {
 }
 
 impl LerobotReader {
+    /// Whether `root` has a LerobotDataset `meta/info.json` (with `codebase_version` and `data_path`).
+    pub fn looks_like(root: &Path) -> bool {
+        let info = root.join("meta/info.json");
+        std::fs::read_to_string(info)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .is_some_and(|v| v.get("codebase_version").is_some() && v.get("data_path").is_some())
+    }
+
     /// Checks that ffmpeg/ffprobe run and validates the video options (captions are not used).
     pub fn new(config: VideoReaderConfig) -> Result<Self, LerobotError> {
         check_programs()?;
@@ -187,11 +196,7 @@ impl SourceReader for LerobotReader {
     }
 
     fn detect(&self, root: &Path) -> bool {
-        let info = root.join("meta/info.json");
-        std::fs::read_to_string(info)
-            .ok()
-            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-            .is_some_and(|v| v.get("codebase_version").is_some() && v.get("data_path").is_some())
+        Self::looks_like(root)
     }
 
     fn discover(&self, root: &Path) -> (Vec<Unit>, Vec<Reject>) {

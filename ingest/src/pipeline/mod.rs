@@ -263,6 +263,9 @@ fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
                     .enumerate()
                     .filter(|(_, e)| e.generic == generic)
                 {
+                    if e.claims.is_some_and(|claims| !claims(input)) {
+                        continue;
+                    }
                     // A reader that cannot be built (e.g. ffmpeg missing) cannot claim an input.
                     if let Ok(r) = (e.construct)(&cfg.reader)
                         && r.detect(input)

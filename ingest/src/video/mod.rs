@@ -23,8 +23,10 @@ pub mod encode;
 pub mod geometry;
 pub mod probe;
 
+use std::collections::HashMap;
 use std::ffi::OsString;
 use std::path::PathBuf;
+use std::sync::{Mutex, OnceLock};
 
 /// The install hint given whenever `ffmpeg` or `ffprobe` cannot be run.
 pub const INSTALL_HINT: &str = "install it with `apt-get install ffmpeg` (Debian/Ubuntu package `ffmpeg`, which provides ffmpeg and ffprobe)";
@@ -119,13 +121,56 @@ pub(crate) fn spawn_error(program: &OsString, err: std::io::Error) -> VideoError
 }
 
 /// Checks that `ffmpeg` and `ffprobe` can be run (`-version`), so a missing install is reported once, up front.
+///
+/// The answer is remembered per pair of program paths for the life of the process: auto-detection builds the
+/// video readers for every input folder, and two process spawns per build cost more than ingesting a small
+/// image dataset.
 pub fn check_programs() -> Result<(), VideoError> {
-    for program in [ffmpeg_program(), ffprobe_program()] {
-        let out = std::process::Command::new(&program)
+    /// A check's outcome, replayable as the same error.
+    #[derive(Clone)]
+    enum Outcome {
+        Ok,
+        Missing(String, &'static str),
+        Failed(String, String),
+    }
+    type Checked = Mutex<HashMap<(OsString, OsString), Outcome>>;
+    static CHECKED: OnceLock<Checked> = OnceLock::new();
+    let key = (ffmpeg_program(), ffprobe_program());
+    let cache = CHECKED.get_or_init(|| Mutex::new(HashMap::new()));
+    let known = cache.lock().ok().and_then(|c| c.get(&key).cloned());
+    let outcome = match known {
+        Some(o) => o,
+        None => {
+            let o = match run_version_checks(&key) {
+                Ok(()) => Outcome::Ok,
+                Err(VideoError::MissingProgram { program, hint }) => {
+                    Outcome::Missing(program, hint)
+                }
+                Err(e) => Outcome::Failed(key.0.to_string_lossy().into_owned(), e.to_string()),
+            };
+            if let Ok(mut c) = cache.lock() {
+                c.insert(key, o.clone());
+            }
+            o
+        }
+    };
+    match outcome {
+        Outcome::Ok => Ok(()),
+        Outcome::Missing(program, hint) => Err(VideoError::MissingProgram { program, hint }),
+        Outcome::Failed(program, message) => Err(VideoError::Spawn {
+            program,
+            source: std::io::Error::other(message),
+        }),
+    }
+}
+
+fn run_version_checks((ffmpeg, ffprobe): &(OsString, OsString)) -> Result<(), VideoError> {
+    for program in [ffmpeg, ffprobe] {
+        let out = std::process::Command::new(program)
             .arg("-version")
             .stdin(std::process::Stdio::null())
             .output()
-            .map_err(|e| spawn_error(&program, e))?;
+            .map_err(|e| spawn_error(program, e))?;
         if !out.status.success() {
             return Err(VideoError::Spawn {
                 program: program.to_string_lossy().into_owned(),
