@@ -12,6 +12,7 @@ use burn::backend::{AutodiffBackend, Backend, Flex, TensorMetadata};
 use burn::tensor::TensorData;
 
 use super::FactorizedConvOps;
+use super::act;
 use super::cpu::{self, SpatialShape, TemporalShape};
 
 fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
@@ -147,6 +148,16 @@ impl FactorizedConvOps for Flex {
             tensor(db, vec![sh.c]),
         )
     }
+
+    fn silu(x: FlexTensor) -> FlexTensor {
+        let x = contiguous_f32(&x, "x");
+        tensor(act::silu_forward(slice(&x)), x.shape().to_vec())
+    }
+
+    fn silu_backward(x: FlexTensor, grad: FlexTensor) -> FlexTensor {
+        let (x, g) = (contiguous_f32(&x, "x"), contiguous_f32(&grad, "grad"));
+        tensor(act::silu_backward(slice(&x), slice(&g)), x.shape().to_vec())
+    }
 }
 
 /// Which of the op's gradients the backward step computes, and how.
@@ -221,7 +232,38 @@ fn untracked<B: Backend, C: CheckpointStrategy>((dx, dw, db): Grads3<B>) -> Grad
     )
 }
 
+#[derive(Debug)]
+struct SiluBackward;
+
+impl<B: Backend + FactorizedConvOps> Backward<B, 1> for SiluBackward {
+    type State = FloatTensor<B>;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, B::silu_backward(ops.state, grad));
+        }
+    }
+}
+
 impl<B: Backend + FactorizedConvOps, C: CheckpointStrategy> FactorizedConvOps for Autodiff<B, C> {
+    fn silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let nodes = [x.node()];
+        let x = x.into_primitive();
+        match SiluBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let out = B::silu(x.clone());
+                prep.finish(x, out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::silu(x)),
+        }
+    }
+
+    fn silu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        Autodiff::<B, C>::from_inner(B::silu_backward(x.into_primitive(), grad.into_primitive()))
+    }
+
     fn spatial_conv(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,

@@ -70,6 +70,75 @@ impl SpatialShape {
     }
 }
 
+/// A reusable working buffer (im2col matrices): taken from a per-thread pool and given back on
+/// drop, so the multi-megabyte buffers are neither zeroed nor page-faulted in on every call.
+/// Contents are whatever the previous user left; every user overwrites all of it.
+struct Scratch(Vec<f32>);
+
+thread_local! {
+    static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+impl Scratch {
+    /// Buffers larger than this (in floats, 128 MiB) are freed rather than pooled.
+    const MAX_POOLED: usize = 32 << 20;
+    /// Buffers kept per thread (the backward pass holds three at once).
+    const POOL_SIZE: usize = 4;
+
+    fn new(len: usize) -> Self {
+        // The smallest pooled buffer with room for `len`; otherwise a fresh one (calloc'd pages,
+        // cheaper than growing a pooled buffer, which would copy its old contents).
+        let pooled = POOL.with(|p| {
+            let mut p = p.borrow_mut();
+            let best = (0..p.len())
+                .filter(|&i| p[i].capacity() >= len)
+                .min_by_key(|&i| p[i].capacity());
+            best.map(|i| p.swap_remove(i))
+        });
+        let buf = match pooled {
+            Some(mut buf) => {
+                if buf.len() >= len {
+                    buf.truncate(len);
+                } else {
+                    buf.resize(len, 0.0); // within capacity: no reallocation
+                }
+                buf
+            }
+            None => vec![0.0f32; len],
+        };
+        Scratch(buf)
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Vec<f32>;
+    fn deref(&self) -> &Vec<f32> {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Scratch {
+    fn deref_mut(&mut self) -> &mut Vec<f32> {
+        &mut self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let buf = std::mem::take(&mut self.0);
+        if buf.capacity() == 0 || buf.capacity() > Self::MAX_POOLED {
+            return;
+        }
+        // A thread being torn down has no pool any more; the buffer is then simply freed.
+        let _ = POOL.try_with(|p| {
+            let mut p = p.borrow_mut();
+            if p.len() < Self::POOL_SIZE {
+                p.push(buf);
+            }
+        });
+    }
+}
+
 fn parallelism(m: usize, n: usize, k: usize) -> Parallelism {
     if rayon::current_num_threads() > 1 && m.saturating_mul(n).saturating_mul(k) >= 1 << 21 {
         Parallelism::Rayon(0)
@@ -228,11 +297,7 @@ pub fn spatial_forward(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) ->
     assert_eq!(bias.len(), sh.co, "spatial conv: bias length");
     let (n, rows) = (sh.n_out(), sh.rows());
     let mut out = vec![0.0f32; sh.out_len()];
-    let mut cols = if sh.is_pointwise() {
-        Vec::new()
-    } else {
-        vec![0.0f32; rows * n]
-    };
+    let mut cols = Scratch::new(if sh.is_pointwise() { 0 } else { rows * n });
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
@@ -324,14 +389,14 @@ pub fn spatial_backward(
             co: sh.ci,
             ..*sh
         };
-        (wf, dsh, vec![0.0f32; sh.co * k * k * n])
+        (wf, dsh, Scratch::new(sh.co * k * k * n))
     });
     let mut flipped = flipped;
-    let mut dcols = if need_dx && im2 && flipped.is_none() {
-        vec![0.0f32; rows * n]
+    let mut dcols = Scratch::new(if need_dx && im2 && flipped.is_none() {
+        rows * n
     } else {
-        Vec::new()
-    };
+        0
+    });
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         let dyb = &dy[bi * sh.co * n..][..sh.co * n];

@@ -1,4 +1,4 @@
-//! Fused CPU kernels for AVDC's factorized conv, as a burn backend extension.
+//! Fused CPU kernels for AVDC's factorized conv (and SiLU), as a burn backend extension.
 //!
 //! Why: on the flex CPU backend the factorized conv written with burn's generic ops (a
 //! `(1,k,k)` conv3d, then a matmul and shifted sums over frames) spent more time in layout copies
@@ -11,6 +11,7 @@
 //! device (Vulkan, wgpu, CUDA) [`is_supported`] is false and `model::conv` keeps the generic
 //! path, which is backend-agnostic.
 
+pub mod act;
 mod backends;
 pub mod cpu;
 
@@ -54,6 +55,12 @@ pub trait FactorizedConvOps: Backend {
         grad: FloatTensor<Self>,
         need_dx: bool,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// SiLU `x·σ(x)`, any shape.
+    fn silu(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// Gradient of [`FactorizedConvOps::silu`] at `x` for the output gradient `grad`.
+    fn silu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
 /// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
@@ -82,6 +89,13 @@ pub fn spatial_conv(x: Tensor<5>, weight: Tensor<4>, bias: Tensor<1>, stride: us
     )
 }
 
+/// SiLU `x·σ(x)` with a vectorised exp ([`act`]). Only where [`is_supported`].
+pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::silu(
+        x.into_dispatch(),
+    ))
+}
+
 /// Per-pixel conv over frames, zero padding kt/2: `x [B, C, F, H, W]` → same shape.
 /// Only where [`is_supported`].
 pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor<5> {
@@ -92,4 +106,31 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
             bias.into_dispatch(),
         ),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// The kernel SiLU through autodiff equals burn's `silu` in value and gradient.
+    #[test]
+    fn silu_kernel_matches_burn_silu_with_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(2);
+        let x =
+            Tensor::<3>::random([2, 5, 7], Distribution::Normal(0.0, 3.0), &device).require_grad();
+        let w = Tensor::<3>::random([2, 5, 7], Distribution::Normal(0.0, 1.0), &device);
+        let ours = silu(x.clone());
+        let theirs = burn::tensor::activation::silu(x.clone());
+        let d = (ours.clone() - theirs.clone())
+            .abs()
+            .max()
+            .into_scalar::<f32>();
+        assert!(d < 1e-5, "forward {d}");
+        let g1 = x.grad(&(ours * w.clone()).sum().backward()).expect("grad");
+        let g2 = x.grad(&(theirs * w).sum().backward()).expect("grad");
+        let d = (g1 - g2).abs().max().into_scalar::<f32>();
+        assert!(d < 1e-5, "gradient {d}");
+    }
 }

@@ -189,8 +189,12 @@ impl Embedding {
 pub struct Silu;
 
 impl Silu {
-    /// `x·σ(x)`.
+    /// `x·σ(x)`: the vectorised kernel of [`crate::kernels::act`] on flex, burn's `silu`
+    /// elsewhere.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        if crate::kernels::is_supported(&x.device(), x.dtype()) {
+            return crate::kernels::silu(x);
+        }
         burn::tensor::activation::silu(x)
     }
 }

@@ -1,0 +1,98 @@
+//! SiLU, `x·σ(x)`, and its derivative in one pass over a slice.
+//!
+//! Why: burn's generic `silu` runs `exp` through libm one element at a time, with a temporary
+//! tensor per step (sigmoid, then the product) and the same again in the backward pass; on the
+//! tiny preset it was an eighth of a sampling step. Here `exp` is a branch-free polynomial the
+//! compiler vectorises, accurate to about 1 ulp (test against `f32::exp` below), far inside
+//! the golden tolerance of 1e-4.
+
+/// `e^x` for f32, branch-free: `x = n·ln2 + r`, `|r| ≤ ln2/2`, `e^r` by its degree-7 Taylor
+/// polynomial (truncation < 3e-9 relative), `2^n` built in the exponent bits. Clamped to the
+/// finite f32 range (below it the result flushes towards 0, as `expf` does).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75; // ln 2 split so that n·LN2_HI is exact for |n| < 2^8
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    const ROUND: f32 = 12_582_912.0; // 1.5·2^23: adding it rounds to an integer
+    let x = x.clamp(-87.336_54, 88.722_83);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let mut p = 1.0 / 5040.0;
+    p = p * r + 1.0 / 720.0;
+    p = p * r + 1.0 / 120.0;
+    p = p * r + 1.0 / 24.0;
+    p = p * r + 1.0 / 6.0;
+    p = p * r + 0.5;
+    p = p * r + 1.0;
+    p = p * r + 1.0;
+    // 2^n: n ∈ [-126, 128]; for n = 128 split the scale to stay finite.
+    let ni = n as i32;
+    let half = ni >> 1;
+    let s1 = f32::from_bits(((half + 127) as u32) << 23);
+    let s2 = f32::from_bits(((ni - half + 127) as u32) << 23);
+    p * s1 * s2
+}
+
+/// `y = x·σ(x)`, `σ(x) = 1/(1 + e^−x)`.
+pub fn silu_forward(x: &[f32]) -> Vec<f32> {
+    x.iter().map(|&v| v / (1.0 + exp(-v))).collect()
+}
+
+/// `dx = dy·σ(x)·(1 + x·(1 − σ(x)))`.
+pub fn silu_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
+    assert_eq!(x.len(), dy.len(), "silu backward: gradient length");
+    x.iter()
+        .zip(dy)
+        .map(|(&v, &g)| {
+            let s = 1.0 / (1.0 + exp(-v));
+            g * (s * (1.0 + v * (1.0 - s)))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulps(a: f32, b: f32) -> u32 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32
+    }
+
+    #[test]
+    fn exp_is_within_two_ulp_of_libm_over_the_finite_range() {
+        let mut worst = 0;
+        let mut x = -87.0f32;
+        while x < 88.5 {
+            worst = worst.max(ulps(exp(x), x.exp()));
+            x += 0.0137;
+        }
+        for x in [0.0f32, 1e-8, -1e-8, 0.5, -0.5, 1.0, 10.0, -10.0, 88.0] {
+            worst = worst.max(ulps(exp(x), x.exp()));
+        }
+        assert!(worst <= 2, "worst {worst} ulp");
+        assert_eq!(exp(-200.0), (-87.336_54f32).exp());
+        assert!(exp(200.0).is_finite());
+    }
+
+    #[test]
+    fn silu_and_its_derivative_match_the_definitions() {
+        let xs: Vec<f32> = (-400..400).map(|i| i as f32 * 0.05).collect();
+        let y = silu_forward(&xs);
+        let dy: Vec<f32> = xs.iter().map(|v| 0.3 + v * 0.01).collect();
+        let dx = silu_backward(&xs, &dy);
+        for ((&x, &y), (&g, &d)) in xs.iter().zip(&y).zip(dy.iter().zip(&dx)) {
+            let (x64, g64) = (x as f64, g as f64);
+            let s = 1.0 / (1.0 + (-x64).exp());
+            assert!(
+                (y as f64 - x64 * s).abs() <= 1e-6 * (1.0 + (x64 * s).abs()),
+                "silu({x})"
+            );
+            let want = g64 * (s + x64 * s * (1.0 - s));
+            assert!(
+                (d as f64 - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                "silu'({x})"
+            );
+        }
+    }
+}
