@@ -146,6 +146,9 @@ pub enum TrainSub {
         /// DDIM steps of the timed sample.
         #[arg(long, default_value_t = 10)]
         sample_steps: usize,
+        /// Timed samples (the median is reported; the first is not a warm-up).
+        #[arg(long, default_value_t = 1)]
+        sample_repeats: usize,
         /// Also time a checkpoint save and load.
         #[arg(long)]
         checkpoint_io: bool,
@@ -282,6 +285,7 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
                 batch,
                 steps,
                 sample_steps,
+                sample_repeats,
                 checkpoint_io,
                 device,
             }) => {
@@ -291,6 +295,7 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
                     *batch,
                     *steps,
                     *sample_steps,
+                    (*sample_repeats).max(1),
                     *checkpoint_io,
                     &parse_device(&device.device)?,
                 )?;

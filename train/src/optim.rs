@@ -327,25 +327,27 @@ impl ModuleMapper for AdamMapper<'_> {
             shape: shape.to_vec(),
         });
         st.step += 1;
-        // exp_avg.lerp_(grad, 1 - beta1): weight < 0.5 → self + weight·(end − self).
-        st.exp_avg = torch_lerp(st.exp_avg.clone(), g.clone(), (1.0 - c.beta1) as f32);
-        // exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2).
-        st.exp_avg_sq = st.exp_avg_sq.clone().mul_scalar(c.beta2 as f32)
-            + g.clone().mul_scalar((1.0 - c.beta2) as f32) * g;
         let step = st.step as f64;
         let bias_correction1 = 1.0 - c.beta1.powf(step);
         let bias_correction2 = 1.0 - c.beta2.powf(step);
         let step_size = c.lr / bias_correction1;
         let bc2_sqrt = bias_correction2.sqrt();
-        let denom = st
-            .exp_avg_sq
-            .clone()
-            .sqrt()
-            .div_scalar(bc2_sqrt as f32)
-            .add_scalar(c.eps as f32);
-        // param.addcdiv_(exp_avg, denom, value=-step_size): self + (value·t1)/t2.
+        let consts = StepConsts {
+            lerp_w: (1.0 - c.beta1) as f32,
+            beta2: c.beta2 as f32,
+            one_minus_beta2: (1.0 - c.beta2) as f32,
+            bc2_sqrt: bc2_sqrt as f32,
+            eps: c.eps as f32,
+            neg_step_size: -step_size as f32,
+        };
         let flat = p.reshape([n]);
-        let updated = flat + st.exp_avg.clone().mul_scalar(-step_size as f32) / denom;
+        let host = crate::kernels::is_supported(&device, flat.dtype())
+            .then(|| host_step(&flat, &g, st, &consts))
+            .flatten();
+        let updated = match host {
+            Some(updated) => updated,
+            None => tensor_step(flat, g, st, &consts),
+        };
         let mut updated: Tensor<D> = updated.reshape(shape);
         if autodiff {
             updated = Tensor::from_inner(updated);
@@ -358,6 +360,84 @@ impl ModuleMapper for AdamMapper<'_> {
         }
         Param::from_mapped_value(id, updated, mapper)
     }
+}
+
+/// The scalars of one Adam step, cast to f32 as torch casts Python doubles.
+struct StepConsts {
+    lerp_w: f32,
+    beta2: f32,
+    one_minus_beta2: f32,
+    bc2_sqrt: f32,
+    eps: f32,
+    neg_step_size: f32,
+}
+
+/// One element of the step, operation for operation as the tensor path (and torch) computes it:
+/// the fused lerp rounded once from f64, then f32 `addcmul`, `sqrt`, `div`, `add`, `addcdiv`.
+#[inline]
+fn step_one(p: f32, g: f32, m: f32, v: f32, c: &StepConsts) -> (f32, f32, f32) {
+    let diff = g - m;
+    let (coef, base) = if c.lerp_w.abs() < 0.5 {
+        (c.lerp_w, m)
+    } else {
+        (c.lerp_w - 1.0, g)
+    };
+    let m = (f64::from(base) + f64::from(diff) * f64::from(coef)) as f32;
+    let v = v * c.beta2 + (g * c.one_minus_beta2) * g;
+    let denom = v.sqrt() / c.bc2_sqrt + c.eps;
+    (p + (m * c.neg_step_size) / denom, m, v)
+}
+
+/// The step with burn tensor ops (any backend).
+fn tensor_step(
+    flat: Tensor<1>,
+    g: Tensor<1>,
+    st: &mut AdamParamState,
+    c: &StepConsts,
+) -> Tensor<1> {
+    // exp_avg.lerp_(grad, 1 - beta1): weight < 0.5 → self + weight·(end − self).
+    st.exp_avg = torch_lerp(st.exp_avg.clone(), g.clone(), c.lerp_w);
+    // exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2).
+    st.exp_avg_sq =
+        st.exp_avg_sq.clone().mul_scalar(c.beta2) + g.clone().mul_scalar(c.one_minus_beta2) * g;
+    let denom = st
+        .exp_avg_sq
+        .clone()
+        .sqrt()
+        .div_scalar(c.bc2_sqrt)
+        .add_scalar(c.eps);
+    // param.addcdiv_(exp_avg, denom, value=-step_size): self + (value·t1)/t2.
+    flat + st.exp_avg.clone().mul_scalar(c.neg_step_size) / denom
+}
+
+/// The whole step for one parameter in one pass over host memory (flex): the tensor path makes
+/// about ten passes, each with a temporary, over the 11M–200M-element tensors. Returns `None`
+/// (caller falls back) if a tensor cannot be read as f32.
+fn host_step(
+    flat: &Tensor<1>,
+    g: &Tensor<1>,
+    st: &mut AdamParamState,
+    c: &StepConsts,
+) -> Option<Tensor<1>> {
+    let read = |t: &Tensor<1>| t.clone().into_data().try_into_vec::<f32>().ok();
+    let (mut p, g_h, mut m, mut v) = (
+        read(flat)?,
+        read(g)?,
+        read(&st.exp_avg)?,
+        read(&st.exp_avg_sq)?,
+    );
+    if g_h.len() != p.len() || m.len() != p.len() || v.len() != p.len() {
+        return None;
+    }
+    for i in 0..p.len() {
+        (p[i], m[i], v[i]) = step_one(p[i], g_h[i], m[i], v[i], c);
+    }
+    let device = flat.device();
+    let n = p.len();
+    let tensor = |x: Vec<f32>| Tensor::<1>::from_data(TensorData::new(x, [n]), &device);
+    st.exp_avg = tensor(m);
+    st.exp_avg_sq = tensor(v);
+    Some(tensor(p))
 }
 
 struct ShapeLister {
@@ -632,6 +712,43 @@ mod tests {
             .unwrap_err();
         assert!(err.to_string().contains("b.exp_avg"), "{err}");
         assert_eq!(adam.state_names().count(), 0, "nothing replaced on error");
+    }
+
+    /// The one-pass host step is bit-identical to the tensor-op step, over several steps and
+    /// both lerp branches.
+    #[test]
+    fn host_step_equals_tensor_step_bit_for_bit() {
+        let device = Device::flex();
+        device.seed(8);
+        let n = 4099;
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        for lerp_w in [0.1f32, 0.7] {
+            let mut p = Tensor::<1>::random([n], normal, &device);
+            let mut a = AdamParamState {
+                step: 0,
+                exp_avg: Tensor::zeros([n], &device),
+                exp_avg_sq: Tensor::zeros([n], &device),
+                shape: vec![n],
+            };
+            let mut b = a.clone();
+            let mut q = p.clone();
+            for step in 1..=3 {
+                let g = Tensor::<1>::random([n], normal, &device).mul_scalar(0.01 * step as f32);
+                let c = StepConsts {
+                    lerp_w,
+                    beta2: 0.99,
+                    one_minus_beta2: (1.0f64 - 0.99) as f32,
+                    bc2_sqrt: (1.0 - 0.99f64.powi(step)).sqrt() as f32,
+                    eps: 1e-8,
+                    neg_step_size: (-1e-4 / (1.0 - 0.9f64.powi(step))) as f32,
+                };
+                p = host_step(&p, &g, &mut a, &c).expect("flex f32");
+                q = tensor_step(q, g, &mut b, &c);
+                assert_eq!(p.to_data(), q.to_data(), "params, step {step}");
+                assert_eq!(a.exp_avg.to_data(), b.exp_avg.to_data(), "exp_avg");
+                assert_eq!(a.exp_avg_sq.to_data(), b.exp_avg_sq.to_data(), "exp_avg_sq");
+            }
+        }
     }
 
     /// The fused lerp equals an f64 multiply-add rounded once, on both branches.

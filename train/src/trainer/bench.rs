@@ -32,8 +32,10 @@ pub struct BenchReport {
     pub train_step_median_s: f64,
     /// DDIM sampling steps.
     pub sample_steps: usize,
-    /// Seconds of one DDIM sample of `batch` videos.
+    /// Seconds of one DDIM sample of `batch` videos (median of `sample_runs_s`).
     pub sample_s: f64,
+    /// Seconds of each timed sample.
+    pub sample_runs_s: Vec<f64>,
     /// Process peak resident memory (VmHWM), MiB.
     pub peak_rss_mb: f64,
     /// Bytes of one checkpoint (model + EMA + Adam).
@@ -63,6 +65,7 @@ pub fn bench(
     batch: usize,
     steps: usize,
     sample_steps: usize,
+    sample_repeats: usize,
     checkpoint_io: bool,
     device: &Device,
 ) -> Result<BenchReport, TrainError> {
@@ -120,21 +123,27 @@ pub fn bench(
         Distribution::Normal(0.0, 1.0),
         device,
     );
-    let t0 = Instant::now();
-    let cached = super::CachedText::new(&eval_model);
-    let out = diffusion.ddim_sample(
-        &cached,
-        [batch, 3 * f, h, w],
-        xc,
-        tokens,
-        0.0,
-        sample_steps,
-        0.0,
-        &mut rng,
-        false,
-    )?;
-    let _ = out.out.into_data();
-    let sample_s = t0.elapsed().as_secs_f64();
+    let mut sample_runs_s = Vec::with_capacity(sample_repeats);
+    for _ in 0..sample_repeats.max(1) {
+        let t0 = Instant::now();
+        let cached = super::CachedText::new(&eval_model);
+        let out = diffusion.ddim_sample(
+            &cached,
+            [batch, 3 * f, h, w],
+            xc.clone(),
+            tokens.clone(),
+            0.0,
+            sample_steps,
+            0.0,
+            &mut rng,
+            false,
+        )?;
+        let _ = out.out.into_data();
+        sample_runs_s.push(t0.elapsed().as_secs_f64());
+    }
+    let mut sorted_runs = sample_runs_s.clone();
+    sorted_runs.sort_by(f64::total_cmp);
+    let sample_s = sorted_runs[sorted_runs.len() / 2];
 
     let (mut bytes, mut save_rate, mut load_rate) = (0u64, 0.0, 0.0);
     if checkpoint_io {
@@ -180,6 +189,7 @@ pub fn bench(
         train_step_s: times,
         sample_steps,
         sample_s,
+        sample_runs_s,
         peak_rss_mb: peak_rss_mb(),
         checkpoint_bytes: bytes,
         checkpoint_save_mb_s: save_rate,
