@@ -1,6 +1,7 @@
 //! `avdc-data`: inspect, export, verify and merge avdc datasets. One module per subcommand, so that new
 //! subcommands (`sample`, `embed-text`, `export-lerobot`, ...) are one file and one enum variant each.
 
+pub mod bench;
 pub mod embed_text;
 pub mod export;
 pub mod export_lerobot;
@@ -40,6 +41,8 @@ pub enum Command {
     EmbedText(embed_text::EmbedTextArgs),
     /// Write the dataset as a LeRobot v3.0 dataset (needs ffmpeg).
     ExportLerobot(export_lerobot::ExportLerobotArgs),
+    /// Loader throughput benchmark (samples/s) for the Meta-World and Bridge presets.
+    Bench(bench::BenchArgs),
 }
 
 /// An error that maps to the "locked" exit code.
@@ -62,6 +65,7 @@ pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
         Command::Sample(a) => sample::run(a),
         Command::EmbedText(a) => embed_text::run(a),
         Command::ExportLerobot(a) => export_lerobot::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,8 +1,7 @@
 //! Throughput measurement of the loader, and the memcpy baseline it is compared with.
 //!
-//! Why in the library: the same measurement backs the `loader_bench` example and can back an
-//! `avdc-data bench` subcommand, so the figures in reports come from one piece of code. It is not a test: it
-//! only times things.
+//! Why in the library: the measurement behind `avdc-data bench` lives next to the loader it times, so the
+//! figures in reports come from one piece of code. It is not a test: it only times things.
 
 use std::sync::Arc;
 use std::time::Instant;

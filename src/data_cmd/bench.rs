@@ -1,21 +1,22 @@
-//! Loader throughput benchmark (not a test): samples/s for the Meta-World and Bridge presets, `png` and `raw`
-//! shards, 1 and 2 decode threads, next to a plain memcpy of the bytes delivered.
+//! `avdc-data bench`: loader throughput (not a test) — samples/s for the Meta-World and Bridge presets, `png` and
+//! `raw` shards, 1 and 2 decode threads, next to the decode-only limit and a plain memcpy of the bytes delivered.
 //!
 //! ```text
-//! cargo run -p avdc-datasets --example loader_bench              # shards built from ../shared/data
-//! cargo run -p avdc-datasets --example loader_bench -- --dataset DIR --preset metaworld|bridge
+//! avdc-data bench                                   # shards built from $AVDC_SHARED_DATA (default ../shared/data)
+//! avdc-data bench --dataset DIR --preset metaworld|bridge
 //! options: --scale K (K times more batches per measurement), --only TEXT (only the runs whose label has TEXT)
 //! ```
 //!
-//! Without `--dataset`, the shards are written to a temp folder with `ShardWriter`, the way `avdc-ingest` writes
+//! Without `--dataset`, the shards are written to a temporary folder with `ShardWriter`, the way `avdc-ingest` writes
 //! them: Meta-World from the 320×240 PNGs of `metaworld-avdc-dense` (`png`: the source bytes as they are; `raw`:
 //! decoded RGB8); Bridge from the 64×64 JPEGs of `bridge-sample/raw` (decoded; `png` re-encoded), and a 128×128
 //! variant of them (AVDC's Bridge numpy resolution, upscaled with the PIL-exact resize) to exercise the 48×64
-//! downscale.
+//! downscale. The last line is every figure as JSON.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use anyhow::{Context, anyhow};
 use avdc_datasets::codec::{decode_rgb8, encode_png};
 use avdc_datasets::loader::LoaderConfig;
 use avdc_datasets::loader::bench::{
@@ -27,9 +28,31 @@ use avdc_datasets::shard::{ShardWriter, ShardWriterOptions};
 use avdc_datasets::transform::{CropChoice, Preprocess, RgbView, Scratch, Size};
 use avdc_datasets::{Dataset, Frame, TextSource, VideoRecord};
 
-type AnyResult<T> = Result<T, Box<dyn std::error::Error>>;
+use crate::exit;
+
+type AnyResult<T> = anyhow::Result<T>;
 /// `(id, task, encoded frames)` of one source video.
 type SourceVideo = (String, String, Vec<Vec<u8>>);
+
+/// Arguments of `avdc-data bench`.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Benchmark this dataset instead of shards built from the shared sample data.
+    #[arg(long)]
+    pub dataset: Option<PathBuf>,
+    /// Loader preset for `--dataset`: metaworld or bridge.
+    #[arg(long, default_value = "metaworld")]
+    pub preset: String,
+    /// K times more batches per measurement.
+    #[arg(long, default_value_t = 1)]
+    pub scale: usize,
+    /// Only the runs whose label contains this text.
+    #[arg(long)]
+    pub only: Option<String>,
+    /// The shared data folder (default: $AVDC_SHARED_DATA, else ../shared/data beside the workspace).
+    #[arg(long)]
+    pub shared_data: Option<PathBuf>,
+}
 
 fn numbered(dir: &Path, prefix: &str, ext: &str) -> AnyResult<Vec<PathBuf>> {
     let mut files: Vec<(u64, PathBuf)> = Vec::new();
@@ -152,9 +175,10 @@ fn write(
                 let g = pre.geometry(img.width(), img.height(), CropChoice::Center)?;
                 let view =
                     RgbView::packed(img.as_raw(), img.width() as usize, img.height() as usize)
-                        .ok_or("frame size")?;
+                        .ok_or_else(|| anyhow!("frame size"))?;
                 let px = g.frame_to_rgb8(view, &mut scratch)?;
-                img = image::RgbImage::from_raw(s.width, s.height, px).ok_or("resized size")?;
+                img = image::RgbImage::from_raw(s.width, s.height, px)
+                    .ok_or_else(|| anyhow!("resized size"))?;
             }
             out.push(match codec {
                 Codec::Raw => Frame::Rgb8 {
@@ -172,7 +196,7 @@ fn write(
         format: MANIFEST_FORMAT.into(),
         schema_version: SCHEMA_VERSION,
         schema_fingerprint: schema::expected_fingerprint(),
-        tool: "loader_bench".into(),
+        tool: "avdc-data bench".into(),
         tool_version: env!("CARGO_PKG_VERSION").into(),
         config: serde_json::json!({"codec": codec.name()}),
         part: None,
@@ -199,14 +223,14 @@ fn print(r: &BenchResult) {
 }
 
 fn bench_set(
+    only: Option<&str>,
     label: &str,
     ds: &Arc<Dataset>,
     cfg: &LoaderConfig,
     batches: usize,
     results: &mut Vec<BenchResult>,
 ) -> AnyResult<()> {
-    let only = std::env::args().skip_while(|a| a != "--only").nth(1);
-    if only.is_some_and(|o| !label.contains(&o)) {
+    if only.is_some_and(|o| !label.contains(o)) {
         return Ok(());
     }
     for threads in [1, 2] {
@@ -229,36 +253,38 @@ fn bench_set(
     Ok(())
 }
 
-fn main() -> AnyResult<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let arg = |k: &str| {
-        args.iter()
-            .position(|a| a == k)
-            .and_then(|i| args.get(i + 1))
-            .cloned()
-    };
-    let scale: usize = arg("--scale").map(|s| s.parse()).transpose()?.unwrap_or(1);
+/// Runs the subcommand.
+pub fn run(args: &BenchArgs) -> AnyResult<i32> {
+    let scale = args.scale.max(1);
+    let only = args.only.as_deref();
     let mut results = Vec::new();
     let mw = LoaderConfig::metaworld(16);
     let bridge = LoaderConfig::bridge(32);
-    if let Some(dir) = arg("--dataset") {
-        let ds = Arc::new(Dataset::open(Path::new(&dir))?);
-        let cfg = match arg("--preset").as_deref() {
-            Some("bridge") => bridge,
-            _ => mw,
+    if let Some(dir) = &args.dataset {
+        let ds = Arc::new(
+            Dataset::open(dir).with_context(|| format!("open dataset {}", dir.display()))?,
+        );
+        let cfg = match args.preset.as_str() {
+            "bridge" => bridge,
+            "metaworld" => mw,
+            other => return Err(anyhow!("--preset {other}: expected metaworld or bridge")),
         };
         bench_set(
-            &format!("{dir} ({})", cfg.sampler.name()),
+            only,
+            &format!("{} ({})", dir.display(), cfg.sampler.name()),
             &ds,
             &cfg,
             20 * scale,
             &mut results,
         )?;
     } else {
-        let shared = std::env::var_os("AVDC_SHARED_DATA")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
-        let tmp = std::env::temp_dir().join(format!("avdc-loader-bench-{}", std::process::id()));
+        let shared = args
+            .shared_data
+            .clone()
+            .or_else(|| std::env::var_os("AVDC_SHARED_DATA").map(PathBuf::from))
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+        let tmp_dir = tempfile::tempdir().context("creating a temporary folder")?;
+        let tmp = tmp_dir.path();
         let mwv = metaworld_videos(&shared.join("metaworld-avdc-dense"))?;
         let mut brv = Vec::new();
         bridge_videos(&shared.join("bridge-sample/raw"), &mut brv)?;
@@ -283,6 +309,7 @@ fn main() -> AnyResult<()> {
             let mb = if name == "raw" { 60 } else { 8 };
             let ds = Arc::new(Dataset::open(&tmp.join(format!("mw-{name}")))?);
             bench_set(
+                only,
                 &format!("Meta-World 320x240 {name} -> 128x128, T=8, B=16"),
                 &ds,
                 &mw,
@@ -298,13 +325,13 @@ fn main() -> AnyResult<()> {
                     cache_bytes: 0,
                     ..bridge.clone()
                 };
-                bench_set(&label, &ds, &uncached, 40 * scale, &mut results)?;
+                bench_set(only, &label, &ds, &uncached, 40 * scale, &mut results)?;
                 // The preset's clip cache (steady state: 45 clips are cached during the warm-up batches).
                 let label = format!("Bridge {size} {name} -> 48x64, T=7, B=32, cached");
-                bench_set(&label, &ds, &bridge, 40 * scale, &mut results)?;
+                bench_set(only, &label, &ds, &bridge, 40 * scale, &mut results)?;
             }
         }
-        std::fs::remove_dir_all(&tmp)?;
+        drop(tmp_dir);
     }
     // The memcpy baseline of the delivered f32 bytes, per distinct sample size measured.
     let mut sizes: Vec<u64> = results
@@ -334,5 +361,5 @@ fn main() -> AnyResult<()> {
         results.push(r);
     }
     println!("{}", serde_json::to_string(&results)?);
-    Ok(())
+    Ok(exit::OK)
 }
