@@ -25,6 +25,12 @@ fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
     t
 }
 
+/// [`contiguous_f32`] of an op's three inputs.
+fn contiguous3(t: [(&FlexTensor, &str); 3]) -> (FlexTensor, FlexTensor, FlexTensor) {
+    let [a, b, c] = t.map(|(t, what)| contiguous_f32(t, what));
+    (a, b, c)
+}
+
 fn slice(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().unwrap_or(&[])
 }
@@ -87,11 +93,7 @@ impl FactorizedConvOps for Flex {
         bias: FlexTensor,
         stride: usize,
     ) -> FlexTensor {
-        let (x, w, b) = (
-            contiguous_f32(&x, "x"),
-            contiguous_f32(&weight, "weight"),
-            contiguous_f32(&bias, "bias"),
-        );
+        let (x, w, b) = contiguous3([(&x, "x"), (&weight, "weight"), (&bias, "bias")]);
         let sh = spatial_shape(&x, &w, stride);
         let out = cpu::spatial_forward(&sh, slice(&x), slice(&w), slice(&b));
         tensor(out, vec![sh.b, sh.co, sh.f, sh.ho(), sh.wo()])
@@ -104,11 +106,7 @@ impl FactorizedConvOps for Flex {
         stride: usize,
         need_dx: bool,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let (x, w, g) = (
-            contiguous_f32(&x, "x"),
-            contiguous_f32(&weight, "weight"),
-            contiguous_f32(&grad, "grad"),
-        );
+        let (x, w, g) = contiguous3([(&x, "x"), (&weight, "weight"), (&grad, "grad")]);
         let sh = spatial_shape(&x, &w, stride);
         let (dx, dw, db) = cpu::spatial_backward(&sh, slice(&x), slice(&w), slice(&g), need_dx);
         (
@@ -119,11 +117,7 @@ impl FactorizedConvOps for Flex {
     }
 
     fn temporal_conv(x: FlexTensor, weight: FlexTensor, bias: FlexTensor) -> FlexTensor {
-        let (x, w, b) = (
-            contiguous_f32(&x, "x"),
-            contiguous_f32(&weight, "weight"),
-            contiguous_f32(&bias, "bias"),
-        );
+        let (x, w, b) = contiguous3([(&x, "x"), (&weight, "weight"), (&bias, "bias")]);
         let sh = temporal_shape(&x, &w);
         let out = cpu::temporal_forward(&sh, slice(&x), slice(&w), slice(&b));
         tensor(out, x.shape().to_vec())
@@ -135,11 +129,7 @@ impl FactorizedConvOps for Flex {
         grad: FlexTensor,
         need_dx: bool,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let (x, w, g) = (
-            contiguous_f32(&x, "x"),
-            contiguous_f32(&weight, "weight"),
-            contiguous_f32(&grad, "grad"),
-        );
+        let (x, w, g) = contiguous3([(&x, "x"), (&weight, "weight"), (&grad, "grad")]);
         let sh = temporal_shape(&x, &w);
         let (dx, dw, db) = cpu::temporal_backward(&sh, slice(&x), slice(&w), slice(&g), need_dx);
         (
