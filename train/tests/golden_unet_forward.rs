@@ -15,38 +15,24 @@
 //! or 1e-4 relative to the tensor's max |value| when that exceeds 1 (f32 vs f64 differ by 2e-6).
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use avdc_train::model::{AvdcUnet, NamedTensor, PerceiverConfig, Trace, UnetConfig, WeightsError};
+use avdc_train::model::{AvdcUnet, NamedTensor, Trace, UnetConfig, WeightsError};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
-use serde_json::Value;
 
-fn golden_dir() -> PathBuf {
-    match std::env::var_os("AVDC_GOLDEN_DIR") {
-        Some(dir) => PathBuf::from(dir),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/golden"),
-    }
-}
+mod diffusion_fixtures;
+mod unet_fixture;
+
+use unet_fixture::{meta, usizes};
 
 fn fixture(file: &str) -> PathBuf {
-    let path = golden_dir().join("unet-tiny").join(file);
-    assert!(
-        path.is_file(),
-        "golden fixture missing: {} (set AVDC_GOLDEN_DIR)",
-        path.display()
-    );
-    path
+    diffusion_fixtures::fixture_path(&format!("unet-tiny/{file}"))
 }
 
 fn read_bytes(file: &str) -> Vec<u8> {
     let path = fixture(file);
     std::fs::read(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
-}
-
-fn meta() -> Value {
-    let bytes = read_bytes("meta.json");
-    serde_json::from_slice(&bytes).expect("meta.json is JSON")
 }
 
 /// Every F32 tensor of a safetensors file.
@@ -85,59 +71,8 @@ fn tensor<const D: usize>(t: &NamedTensor, device: &Device) -> Tensor<D> {
     Tensor::from_data(TensorData::new(t.data.clone(), shape), device)
 }
 
-fn usizes(v: &Value) -> Vec<usize> {
-    v.as_array()
-        .expect("array")
-        .iter()
-        .map(|x| x.as_u64().expect("integer") as usize)
-        .collect()
-}
-
-/// The fixture's `UNetModel` kwargs (meta.json `unet_config`, `data`) as our config.
-fn fixture_config(meta: &Value) -> UnetConfig {
-    let c = &meta["unet_config"];
-    let p = &c["perceiver"];
-    let size = usizes(&c["image_size"]);
-    assert_eq!(c["in_channels"], 6, "fixture uses cat_c conditioning");
-    assert_eq!(c["out_channels"], 3);
-    assert_eq!(c["dims"], 3);
-    assert_eq!(c["use_scale_shift_norm"], false);
-    assert_eq!(c["resblock_updown"], false);
-    assert_eq!(c["use_new_attention_order"], false);
-    assert_eq!(p["dim"], c["task_token_channels"]);
-    let n = |v: &Value| v.as_u64().expect("integer") as usize;
-    UnetConfig {
-        image_size: [size[0], size[1]],
-        sample_per_seq: n(&meta["data"]["F"]) + 1,
-        model_channels: n(&c["model_channels"]),
-        channel_mult: usizes(&c["channel_mult"]),
-        num_res_blocks: n(&c["num_res_blocks"]),
-        attention_resolutions: usizes(&c["attention_resolutions"]),
-        num_head_channels: n(&c["num_head_channels"]),
-        task_token_channels: n(&c["task_token_channels"]),
-        text_len: n(&meta["data"]["L"]),
-        conditioning: Default::default(),
-        perceiver: PerceiverConfig {
-            depth: n(&p["depth"]),
-            dim_head: n(&p["dim_head"]),
-            heads: n(&p["heads"]),
-            num_latents: n(&p["num_latents"]),
-            num_latents_mean_pooled: n(&p["num_latents_mean_pooled"]),
-            max_seq_len: n(&p["max_seq_len"]),
-            ff_mult: n(&p["ff_mult"]),
-            ..PerceiverConfig::default()
-        },
-    }
-}
-
 fn loaded_model(device: &Device) -> (UnetConfig, AvdcUnet) {
-    let meta = meta();
-    let cfg = fixture_config(&meta);
-    let model = AvdcUnet::new(&cfg, device, 0)
-        .expect("fixture config is valid")
-        .load_safetensors(&fixture("weights.safetensors"), "")
-        .expect("weights.safetensors loads by name");
-    (cfg, model)
+    (unet_fixture::config(&meta()), unet_fixture::model(device))
 }
 
 struct Inputs {
@@ -281,7 +216,7 @@ fn golden_unet_forward_net_input_matches_the_split_call() {
 fn golden_unet_param_names_and_shapes_match_the_state_dict() {
     // meta.json param_shapes = {k: list(v.shape) for k, v in UNetModel.state_dict().items()}.
     let meta = meta();
-    let cfg = fixture_config(&meta);
+    let cfg = unet_fixture::config(&meta);
     let model = AvdcUnet::new(&cfg, &Device::flex(), 0).expect("valid config");
     let ours: HashMap<String, Vec<usize>> = model
         .param_infos()
@@ -346,7 +281,7 @@ fn golden_unet_export_and_safetensors_round_trip_are_exact() {
 #[test]
 fn golden_unet_loading_is_strict_and_names_the_tensor() {
     let meta = meta();
-    let cfg = fixture_config(&meta);
+    let cfg = unet_fixture::config(&meta);
     let device = Device::flex();
     let fresh = || AvdcUnet::new(&cfg, &device, 0).expect("valid config");
     let weights = read_f32("weights.safetensors");

@@ -14,7 +14,8 @@ pub fn meta() -> Value {
         .expect("meta.json is JSON")
 }
 
-fn usizes(v: &Value) -> Vec<usize> {
+/// A JSON array of integers.
+pub fn usizes(v: &Value) -> Vec<usize> {
     v.as_array()
         .expect("array")
         .iter()
@@ -29,7 +30,12 @@ pub fn config(meta: &Value) -> UnetConfig {
     let c = &meta["unet_config"];
     let p = &c["perceiver"];
     assert_eq!(c["in_channels"], 6, "fixture uses cat_c conditioning");
+    assert_eq!(c["out_channels"], 3);
     assert_eq!(c["dims"], 3);
+    assert_eq!(c["use_scale_shift_norm"], false);
+    assert_eq!(c["resblock_updown"], false);
+    assert_eq!(c["use_new_attention_order"], false);
+    assert_eq!(p["dim"], c["task_token_channels"]);
     let n = |v: &Value| v.as_u64().expect("integer") as usize;
     let size = usizes(&c["image_size"]);
     UnetConfig {
