@@ -12,25 +12,10 @@ use avdc_datasets::TextSource;
 use avdc_ingest::lerobot::LerobotReader;
 use avdc_ingest::lerobot::export::{ExportOptions, export_lerobot, export_lerobot_with};
 use avdc_ingest::lerobot::table::{column, ints, read_columns, strings};
-use avdc_ingest::source::{Loaded, SourceReader};
+use avdc_ingest::source::SourceReader;
 use avdc_ingest::video::encode::Encoder;
 use avdc_ingest::videos::{VideoReaderConfig, VideosReader};
 use videos_support::*;
-
-fn load_all(r: &dyn SourceReader, root: &Path) -> Loaded {
-    let (units, rejects) = r.discover(root);
-    let mut all = Loaded {
-        rejects,
-        ..Default::default()
-    };
-    for u in &units {
-        let l = r.load(u);
-        all.videos.extend(l.videos);
-        all.rejects.extend(l.rejects);
-        all.warnings.extend(l.warnings);
-    }
-    all
-}
 
 #[test]
 fn v21_sample_ingests_its_one_present_episode_and_rejects_99() {

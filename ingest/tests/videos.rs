@@ -25,21 +25,6 @@ fn reader(captions: Option<&Path>, t: Transform) -> VideosReader {
     .unwrap()
 }
 
-fn load_all(r: &dyn SourceReader, root: &Path) -> avdc_ingest::source::Loaded {
-    let (units, rejects) = r.discover(root);
-    let mut all = avdc_ingest::source::Loaded {
-        rejects,
-        ..Default::default()
-    };
-    for u in &units {
-        let l = r.load(u);
-        all.videos.extend(l.videos);
-        all.rejects.extend(l.rejects);
-        all.warnings.extend(l.warnings);
-    }
-    all
-}
-
 #[test]
 fn h264_and_vp9_with_folder_captions_keep_every_frame_in_order() {
     require_ffmpeg();

@@ -10,6 +10,7 @@ use avdc_datasets::manifest::{MANIFEST_FORMAT, Manifest};
 use avdc_datasets::schema::{Codec, SCHEMA_VERSION, schema_fingerprint, shard_schema};
 use avdc_datasets::shard::{ShardWriter, ShardWriterOptions};
 use avdc_datasets::{Frame, VideoRecord};
+use avdc_ingest::source::{Loaded, SourceReader};
 
 /// Panics (test failure) when ffmpeg/ffprobe cannot run.
 pub fn require_ffmpeg() {
@@ -195,4 +196,20 @@ pub fn shared_data() -> PathBuf {
                 .join("shared")
                 .join("data")
         })
+}
+
+/// Discovers and loads every unit of `root`, the videos, rejects and warnings of all units together.
+pub fn load_all(r: &dyn SourceReader, root: &Path) -> Loaded {
+    let (units, rejects) = r.discover(root);
+    let mut all = Loaded {
+        rejects,
+        ..Default::default()
+    };
+    for u in &units {
+        let l = r.load(u);
+        all.videos.extend(l.videos);
+        all.rejects.extend(l.rejects);
+        all.warnings.extend(l.warnings);
+    }
+    all
 }
