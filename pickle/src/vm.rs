@@ -235,6 +235,14 @@ impl<'a> Machine<'a> {
         std::str::from_utf8(l).map_err(|_| self.invalid("non-UTF-8 text line"))
     }
 
+    /// The decimal memo index of the text opcodes `PUT` / `GET`.
+    fn memo_index_line(&mut self) -> Result<u64, PickleError> {
+        let l = self.line_str()?;
+        l.trim()
+            .parse()
+            .map_err(|_| self.invalid(format!("memo index {l:?}")))
+    }
+
     fn utf8(&self, b: &[u8]) -> Result<Box<str>, PickleError> {
         match std::str::from_utf8(b) {
             Ok(s) => Ok(s.into()),
@@ -599,11 +607,7 @@ impl<'a> Machine<'a> {
             }
             // memo
             b'p' => {
-                let l = self.line_str()?;
-                let i = l
-                    .trim()
-                    .parse()
-                    .map_err(|_| self.invalid(format!("memo index {l:?}")))?;
+                let i = self.memo_index_line()?;
                 self.memo_put(i)?
             }
             b'q' => {
@@ -619,11 +623,7 @@ impl<'a> Machine<'a> {
                 self.memo_put(i)?
             }
             b'g' => {
-                let l = self.line_str()?;
-                let i = l
-                    .trim()
-                    .parse()
-                    .map_err(|_| self.invalid(format!("memo index {l:?}")))?;
+                let i = self.memo_index_line()?;
                 self.memo_get(i)?
             }
             b'h' => {
