@@ -173,10 +173,7 @@ fn write(
                     ..Preprocess::default()
                 };
                 let g = pre.geometry(img.width(), img.height(), CropChoice::Center)?;
-                let view =
-                    RgbView::packed(img.as_raw(), img.width() as usize, img.height() as usize)
-                        .ok_or_else(|| anyhow!("frame size"))?;
-                let px = g.frame_to_rgb8(view, &mut scratch)?;
+                let px = g.frame_to_rgb8(RgbView::of_image(&img), &mut scratch)?;
                 img = image::RgbImage::from_raw(s.width, s.height, px)
                     .ok_or_else(|| anyhow!("resized size"))?;
             }

@@ -89,19 +89,7 @@ pub(crate) fn fill_sample_cached(
                     frame: t,
                     source,
                 })?;
-                let view =
-                    RgbView::packed(img.as_raw(), img.width() as usize, img.height() as usize)
-                        .ok_or(LoaderError::Transform {
-                            video,
-                            frame: t,
-                            source: crate::transform::TransformError::FrameSize {
-                                width: img.width() as usize,
-                                height: img.height() as usize,
-                                len: img.as_raw().len(),
-                                exp_w: img.width() as usize,
-                                exp_h: img.height() as usize,
-                            },
-                        })?;
+                let view = RgbView::of_image(&img);
                 let px =
                     geom.frame_to_rgb8(view, scratch)
                         .map_err(|source| LoaderError::Transform {
@@ -195,19 +183,7 @@ pub(crate) fn fill_sample(
                     frame: t,
                     source,
                 })?;
-                let (iw, ih) = (img.width() as usize, img.height() as usize);
-                let view = RgbView::packed(img.as_raw(), iw, ih).ok_or(LoaderError::Transform {
-                    video,
-                    frame: t,
-                    source: crate::transform::TransformError::FrameSize {
-                        width: iw,
-                        height: ih,
-                        len: img.as_raw().len(),
-                        exp_w: w,
-                        exp_h: h,
-                    },
-                })?;
-                geom.frame_to_chw_uninit(view, out, scratch)
+                geom.frame_to_chw_uninit(RgbView::of_image(&img), out, scratch)
                     .map_err(transform_err)?;
             }
         }

@@ -158,22 +158,7 @@ pub fn clip_strip(
                 video: spec.video,
                 source,
             })?;
-        let view = crate::transform::RgbView::packed(
-            img.as_raw(),
-            img.width() as usize,
-            img.height() as usize,
-        )
-        .ok_or(LoaderError::Transform {
-            video: spec.video,
-            frame: f,
-            source: crate::transform::TransformError::FrameSize {
-                width: img.width() as usize,
-                height: img.height() as usize,
-                len: img.as_raw().len(),
-                exp_w: img.width() as usize,
-                exp_h: img.height() as usize,
-            },
-        })?;
+        let view = crate::transform::RgbView::of_image(&img);
         let px =
             geom.frame_to_rgb8(view, &mut scratch)
                 .map_err(|source| LoaderError::Transform {

@@ -133,6 +133,18 @@ impl<'a> RgbView<'a> {
         })
     }
 
+    /// The whole of a decoded image: an `RgbImage` always holds exactly `width · height · 3` bytes,
+    /// so unlike [`RgbView::packed`] this cannot fail.
+    pub fn of_image(img: &'a image::RgbImage) -> RgbView<'a> {
+        let (width, height) = (img.width() as usize, img.height() as usize);
+        RgbView {
+            data: img.as_raw(),
+            width,
+            height,
+            stride: width * 3,
+        }
+    }
+
     /// The window `[x, x + w) × [y, y + h)`; `None` when it does not fit.
     pub fn window(&self, x: usize, y: usize, w: usize, h: usize) -> Option<RgbView<'a>> {
         if x + w > self.width || y + h > self.height || w == 0 || h == 0 {

@@ -73,11 +73,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
             source: std::io::Error::other(e),
         })?
         .to_rgb8();
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let view = RgbView::packed(img.as_raw(), w, h).ok_or_else(|| TrainError::Io {
-        path: opts.image.clone(),
-        source: std::io::Error::other("empty image"),
-    })?;
+    let view = RgbView::of_image(&img);
     let (cond, size) =
         preprocess_image(&cfg.data.preprocess, view).map_err(|e| TrainError::Io {
             path: opts.image.clone(),
