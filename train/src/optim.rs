@@ -21,6 +21,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, FloatDType, Tensor, TensorData};
 
 use crate::model::NamedTensor;
+use crate::model::load::KeyPath;
 
 /// The optimizer settings; defaults are the original's (spec §6).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -82,24 +83,6 @@ pub enum OptimError {
     /// The total gradient norm is NaN or infinite.
     #[error("gradient norm is {0} (non-finite)")]
     NonFiniteNorm(f32),
-}
-
-/// The Enum-skipping module path that names a parameter (same convention as `model::load`).
-#[derive(Default)]
-pub(crate) struct KeyPath(Vec<Option<String>>);
-
-impl KeyPath {
-    pub(crate) fn enter(&mut self, name: &str, container_type: &str) {
-        let skip = container_type.starts_with("Enum:");
-        self.0.push((!skip).then(|| name.to_string()));
-    }
-    pub(crate) fn exit(&mut self) {
-        self.0.pop();
-    }
-    pub(crate) fn key(&self) -> String {
-        let parts: Vec<&str> = self.0.iter().flatten().map(String::as_str).collect();
-        parts.join(".")
-    }
 }
 
 /// torch's `start.lerp_(end, w)` for f32 tensors with a scalar weight, as its vectorised CPU kernel
@@ -440,32 +423,12 @@ fn host_step(
     Some(tensor(p))
 }
 
-struct ShapeLister {
-    path: KeyPath,
-    out: BTreeMap<String, Vec<usize>>,
-}
-
-impl ModuleVisitor for ShapeLister {
-    fn enter_module(&mut self, name: &str, container_type: &str) {
-        self.path.enter(name, container_type);
-    }
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.exit();
-    }
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.out
-            .insert(self.path.key(), param.lazy_shape().to_vec());
-    }
-}
-
 /// Every float parameter of `module` by name with its shape (initialises nothing).
 pub fn param_shapes<M: Module>(module: &M) -> BTreeMap<String, Vec<usize>> {
-    let mut l = ShapeLister {
-        path: KeyPath::default(),
-        out: BTreeMap::new(),
-    };
-    module.visit(&mut l);
-    l.out
+    crate::model::load::param_infos(module)
+        .into_iter()
+        .map(|p| (p.name, p.shape))
+        .collect()
 }
 
 impl Adam {

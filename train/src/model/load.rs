@@ -103,17 +103,17 @@ pub enum WeightsError {
 
 /// Tracks the dotted key of the parameter being visited; enum variants add no segment.
 #[derive(Default)]
-struct KeyPath(Vec<Option<String>>);
+pub(crate) struct KeyPath(Vec<Option<String>>);
 
 impl KeyPath {
-    fn enter(&mut self, name: &str, container_type: &str) {
+    pub(crate) fn enter(&mut self, name: &str, container_type: &str) {
         let skip = container_type.starts_with("Enum:");
         self.0.push((!skip).then(|| name.to_string()));
     }
-    fn exit(&mut self) {
+    pub(crate) fn exit(&mut self) {
         self.0.pop();
     }
-    fn key(&self) -> String {
+    pub(crate) fn key(&self) -> String {
         let parts: Vec<&str> = self.0.iter().flatten().map(String::as_str).collect();
         parts.join(".")
     }
