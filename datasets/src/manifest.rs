@@ -121,6 +121,31 @@ pub struct Manifest {
 }
 
 impl Manifest {
+    /// The manifest of a dataset made of `shards` by `tool`: the current format and schema, the video and
+    /// frame counts summed from the shards, no part, rejects or warnings (tools that have those set the
+    /// fields on the returned value).
+    pub fn new(
+        tool: &str,
+        tool_version: &str,
+        config: serde_json::Value,
+        shards: Vec<ShardEntry>,
+    ) -> Manifest {
+        Manifest {
+            format: MANIFEST_FORMAT.into(),
+            schema_version: crate::schema::SCHEMA_VERSION,
+            schema_fingerprint: crate::schema::expected_fingerprint(),
+            tool: tool.into(),
+            tool_version: tool_version.into(),
+            config,
+            part: None,
+            videos: shards.iter().map(|s| s.rows).sum(),
+            frames: shards.iter().map(|s| s.frames).sum(),
+            shards,
+            rejects: Vec::new(),
+            warnings: Vec::new(),
+        }
+    }
+
     /// Reads `dir/manifest.json`.
     pub fn read(dir: &Path) -> Result<Manifest, ManifestError> {
         let path = dir.join(MANIFEST_FILE);

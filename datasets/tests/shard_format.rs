@@ -3,8 +3,8 @@
 use std::path::Path;
 
 use avdc_datasets::codec::{decode_rgb8, encode_png};
-use avdc_datasets::manifest::{MANIFEST_FORMAT, Manifest};
-use avdc_datasets::schema::{self, Codec, SCHEMA_VERSION};
+use avdc_datasets::manifest::Manifest;
+use avdc_datasets::schema::{self, Codec};
 use avdc_datasets::shard::{Dataset, ShardReader, ShardWriter, ShardWriterOptions};
 use avdc_datasets::{Frame, ShardEntry, TextSource, VideoRecord};
 use image::RgbImage;
@@ -72,21 +72,9 @@ fn write_dataset(dir: &Path, records: &[(VideoRecord, Codec)], target: u64) -> V
         shards.extend(w.write(std::slice::from_ref(r), *c).unwrap());
     }
     shards.extend(w.finish().unwrap());
-    let m = Manifest {
-        format: MANIFEST_FORMAT.into(),
-        schema_version: SCHEMA_VERSION,
-        schema_fingerprint: schema::expected_fingerprint(),
-        tool: "test".into(),
-        tool_version: "0".into(),
-        config: serde_json::json!({}),
-        part: None,
-        videos: shards.iter().map(|s| s.rows).sum(),
-        frames: shards.iter().map(|s| s.frames).sum(),
-        shards: shards.clone(),
-        rejects: vec![],
-        warnings: vec![],
-    };
-    m.write(dir).unwrap();
+    Manifest::new("test", "0", serde_json::json!({}), shards.clone())
+        .write(dir)
+        .unwrap();
     shards
 }
 

@@ -22,8 +22,8 @@ use avdc_datasets::loader::LoaderConfig;
 use avdc_datasets::loader::bench::{
     BenchResult, time_decode_limit, time_loader, time_memcpy, time_memcpy_fresh,
 };
-use avdc_datasets::manifest::{MANIFEST_FORMAT, Manifest};
-use avdc_datasets::schema::{self, Codec, SCHEMA_VERSION};
+use avdc_datasets::manifest::Manifest;
+use avdc_datasets::schema::Codec;
 use avdc_datasets::shard::{ShardWriter, ShardWriterOptions};
 use avdc_datasets::transform::{CropChoice, Preprocess, RgbView, Scratch, Size};
 use avdc_datasets::{Dataset, Frame, TextSource, VideoRecord};
@@ -189,20 +189,12 @@ fn write(
         shards.extend(w.write(&[record(id.clone(), task.clone(), out)], codec)?);
     }
     shards.extend(w.finish()?);
-    Manifest {
-        format: MANIFEST_FORMAT.into(),
-        schema_version: SCHEMA_VERSION,
-        schema_fingerprint: schema::expected_fingerprint(),
-        tool: "avdc-data bench".into(),
-        tool_version: env!("CARGO_PKG_VERSION").into(),
-        config: serde_json::json!({"codec": codec.name()}),
-        part: None,
-        videos: shards.iter().map(|s| s.rows).sum(),
-        frames: shards.iter().map(|s| s.frames).sum(),
+    Manifest::new(
+        "avdc-data bench",
+        env!("CARGO_PKG_VERSION"),
+        serde_json::json!({"codec": codec.name()}),
         shards,
-        rejects: vec![],
-        warnings: vec![],
-    }
+    )
     .write(dir)?;
     Ok(())
 }

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use avdc_datasets::ShardEntry;
-use avdc_datasets::manifest::{MANIFEST_FILE, MANIFEST_FORMAT, Manifest, sync_dir};
+use avdc_datasets::manifest::{MANIFEST_FILE, Manifest, sync_dir};
 use avdc_datasets::schema::{SCHEMA_VERSION, expected_fingerprint};
 use avdc_datasets::shard::{ShardReader, TMP_SUFFIX, shard_file_name, stats_of};
 use sha2::{Digest, Sha256};
@@ -183,18 +183,14 @@ pub fn run(args: &MergeArgs) -> anyhow::Result<i32> {
     }
     sync_dir(&args.out)?;
     let manifest = Manifest {
-        format: MANIFEST_FORMAT.into(),
-        schema_version: SCHEMA_VERSION,
-        schema_fingerprint: expected_fingerprint(),
-        tool: "avdc-data merge".into(),
-        tool_version: env!("CARGO_PKG_VERSION").into(),
-        config: serde_json::json!({ "merged_from": configs }),
-        part: None,
-        videos: global,
-        frames: shards.iter().map(|s| s.frames).sum(),
-        shards,
         rejects,
         warnings,
+        ..Manifest::new(
+            "avdc-data merge",
+            env!("CARGO_PKG_VERSION"),
+            serde_json::json!({ "merged_from": configs }),
+            shards,
+        )
     };
     let stats = stats_of(&metas, &manifest);
     stats.write(&args.out)?;

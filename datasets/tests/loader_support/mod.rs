@@ -9,8 +9,8 @@
 use std::path::{Path, PathBuf};
 
 use avdc_datasets::codec::encode_png;
-use avdc_datasets::manifest::{MANIFEST_FORMAT, Manifest};
-use avdc_datasets::schema::{self, Codec, SCHEMA_VERSION};
+use avdc_datasets::manifest::Manifest;
+use avdc_datasets::schema::Codec;
 use avdc_datasets::shard::{ShardWriter, ShardWriterOptions};
 use avdc_datasets::{Frame, TextSource, VideoRecord};
 use image::RgbImage;
@@ -72,21 +72,9 @@ pub fn write_dataset(dir: &Path, records: &[VideoRecord], codec: Codec, target: 
         shards.extend(w.write(std::slice::from_ref(r), codec).unwrap());
     }
     shards.extend(w.finish().unwrap());
-    let m = Manifest {
-        format: MANIFEST_FORMAT.into(),
-        schema_version: SCHEMA_VERSION,
-        schema_fingerprint: schema::expected_fingerprint(),
-        tool: "loader-test".into(),
-        tool_version: "0".into(),
-        config: serde_json::json!({}),
-        part: None,
-        videos: shards.iter().map(|s| s.rows).sum(),
-        frames: shards.iter().map(|s| s.frames).sum(),
-        shards,
-        rejects: vec![],
-        warnings: vec![],
-    };
-    m.write(dir).unwrap();
+    Manifest::new("loader-test", "0", serde_json::json!({}), shards)
+        .write(dir)
+        .unwrap();
 }
 
 /// Video lengths of the standard test dataset (L = 1, L < T and long videos).

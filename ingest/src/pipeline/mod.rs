@@ -27,10 +27,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 
-use avdc_datasets::manifest::{
-    MANIFEST_FILE, MANIFEST_FORMAT, Manifest, PartInfo, is_plain_file_name,
-};
-use avdc_datasets::schema::{SCHEMA_VERSION, expected_fingerprint};
+use avdc_datasets::manifest::{MANIFEST_FILE, Manifest, PartInfo, is_plain_file_name};
 use avdc_datasets::shard::{
     DEFAULT_SHARD_BYTES, SHARD_SUFFIX, ShardReader, ShardWriter, ShardWriterOptions, TMP_SUFFIX,
     VideoMeta, file_sha256, stats_of,
@@ -583,18 +580,10 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     }
     let shards: Vec<ShardEntry> = progress.shards.iter().map(|d| d.entry.clone()).collect();
     let manifest = Manifest {
-        format: MANIFEST_FORMAT.into(),
-        schema_version: SCHEMA_VERSION,
-        schema_fingerprint: expected_fingerprint(),
-        tool: "avdc-ingest".into(),
-        tool_version: TOOL_VERSION.into(),
-        config,
         part: cfg.shard_of.map(|(index, count)| PartInfo { index, count }),
-        videos: shards.iter().map(|s| s.rows).sum(),
-        frames: shards.iter().map(|s| s.frames).sum(),
-        shards,
         rejects: progress.rejects.clone(),
         warnings: progress.warnings.clone(),
+        ..Manifest::new("avdc-ingest", TOOL_VERSION, config, shards)
     };
     let stats = stats_of(&metas, &manifest);
     stats.write(&cfg.out)?;

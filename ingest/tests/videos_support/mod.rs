@@ -6,8 +6,8 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-use avdc_datasets::manifest::{MANIFEST_FORMAT, Manifest};
-use avdc_datasets::schema::{Codec, SCHEMA_VERSION, schema_fingerprint, shard_schema};
+use avdc_datasets::manifest::Manifest;
+use avdc_datasets::schema::Codec;
 use avdc_datasets::shard::{ShardWriter, ShardWriterOptions};
 use avdc_datasets::{Frame, VideoRecord};
 use avdc_ingest::source::{Loaded, SourceReader};
@@ -166,22 +166,9 @@ pub fn write_dataset(dir: &Path, records: &[VideoRecord]) -> PathBuf {
     let mut w = ShardWriter::new(dir, ShardWriterOptions::default());
     let mut shards = w.write(records, Codec::Png).unwrap();
     shards.extend(w.finish().unwrap());
-    let frames = records.iter().map(|r| r.frames.len() as u64).sum();
-    let m = Manifest {
-        format: MANIFEST_FORMAT.into(),
-        schema_version: SCHEMA_VERSION,
-        schema_fingerprint: schema_fingerprint(&shard_schema(Codec::Png)),
-        tool: "avdc-ingest tests".into(),
-        tool_version: "0".into(),
-        config: serde_json::json!({}),
-        part: None,
-        videos: records.len() as u64,
-        frames,
-        shards,
-        rejects: vec![],
-        warnings: vec![],
-    };
-    m.write(dir).unwrap();
+    Manifest::new("avdc-ingest tests", "0", serde_json::json!({}), shards)
+        .write(dir)
+        .unwrap();
     dir.to_path_buf()
 }
 
