@@ -187,13 +187,7 @@ impl FrameStream {
         if let Some(out) = &stdout {
             widen_pipe(out);
         }
-        let stderr = child.stderr.take().map(|mut s| {
-            std::thread::spawn(move || {
-                let mut msg = String::new();
-                let _ = s.read_to_string(&mut msg);
-                msg
-            })
-        });
+        let stderr = super::collect_stderr(&mut child);
         Ok(FrameStream {
             child,
             stdout,

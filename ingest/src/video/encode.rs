@@ -8,7 +8,7 @@
 //! sides are even and at least 64 px (SVT-AV1 1.4 refuses anything else); otherwise `libx264` (crf 18, GOP 2),
 //! with yuv420p for even sizes and yuv444p for odd ones (4:2:0 needs even sides).
 
-use std::io::{Read, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 
@@ -137,13 +137,7 @@ impl FrameSink {
             .spawn()
             .map_err(|e| spawn_error(&program, e))?;
         let stdin = child.stdin.take();
-        let stderr = child.stderr.take().map(|mut e| {
-            std::thread::spawn(move || {
-                let mut msg = String::new();
-                let _ = e.read_to_string(&mut msg);
-                msg
-            })
-        });
+        let stderr = super::collect_stderr(&mut child);
         Ok(FrameSink {
             child,
             stdin,

@@ -105,6 +105,21 @@ pub fn ffprobe_program() -> OsString {
 }
 
 /// Maps a spawn error to [`VideoError::MissingProgram`] when the program does not exist.
+/// Collects a child's stderr on a thread (so a chatty ffmpeg never blocks on a full pipe); join it for the
+/// text once the child is done.
+pub(crate) fn collect_stderr(
+    child: &mut std::process::Child,
+) -> Option<std::thread::JoinHandle<String>> {
+    use std::io::Read;
+    child.stderr.take().map(|mut s| {
+        std::thread::spawn(move || {
+            let mut msg = String::new();
+            let _ = s.read_to_string(&mut msg);
+            msg
+        })
+    })
+}
+
 pub(crate) fn spawn_error(program: &OsString, err: std::io::Error) -> VideoError {
     let program = program.to_string_lossy().into_owned();
     if err.kind() == std::io::ErrorKind::NotFound {
