@@ -113,6 +113,18 @@ pub enum TextError {
 pub type Result<T> = std::result::Result<T, TextError>;
 
 impl TextError {
+    /// Reads a `config.json` and parses it with `parse`, naming `path` in either error.
+    pub(crate) fn read_config<T>(
+        path: &std::path::Path,
+        parse: impl FnOnce(&str) -> std::result::Result<T, String>,
+    ) -> Result<T> {
+        let text = std::fs::read_to_string(path).map_err(|e| TextError::io("read", path, e))?;
+        parse(&text).map_err(|reason| TextError::Config {
+            path: path.to_path_buf(),
+            reason,
+        })
+    }
+
     pub(crate) fn io(op: &'static str, path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         TextError::Io {
             op,

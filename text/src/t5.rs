@@ -87,11 +87,7 @@ impl T5Config {
 
     /// Reads a HF `config.json`.
     pub fn from_json_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| TextError::io("read", path, e))?;
-        Self::from_json_str(&text).map_err(|reason| TextError::Config {
-            path: path.to_path_buf(),
-            reason,
-        })
+        TextError::read_config(path, Self::from_json_str)
     }
 
     /// Parses config JSON text; the error is a message without the path.
