@@ -8,16 +8,7 @@ use std::collections::BTreeMap;
 use avdc_datasets::{Frame, TextSource};
 use avdc_ingest::bridge_numpy::BridgeNumpyReader;
 use avdc_ingest::source::SourceReader;
-use bridge_common::{copy_tree, load_all, rows, sample};
-
-fn raw_rows(v: &avdc_pickle::Value) -> Vec<Vec<f32>> {
-    let a = v.as_ndarray().unwrap();
-    a.to_f64_vec()
-        .unwrap()
-        .chunks(a.shape[1])
-        .map(|r| r.iter().map(|&x| x as f32).collect())
-        .collect()
-}
+use bridge_common::{copy_tree, f32_rows, load_all, rows, sample};
 
 #[test]
 fn sample_counts_texts_frames_and_latency_shift() {
@@ -54,7 +45,7 @@ fn sample_counts_texts_frames_and_latency_shift() {
             assert_eq!(views.len(), 3, "{ep}");
             // The raw trajectory this one was converted from.
             let traj = sample().join(&r.raw_traj);
-            let full = raw_rows(
+            let full = f32_rows(
                 avdc_pickle::load_file(traj.join("obs_dict.pkl"))
                     .unwrap()
                     .get("full_state")

@@ -7,15 +7,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use avdc_datasets::{Frame, TextSource};
 use avdc_ingest::bridge_raw::BridgeRawReader;
 use avdc_ingest::source::SourceReader;
-use bridge_common::{copy_traj, load_all, rows, sample};
-
-fn f32_rows(v: &avdc_pickle::Value) -> Vec<Vec<f32>> {
-    let a = v.as_ndarray().unwrap();
-    let flat = a.to_f64_vec().unwrap();
-    flat.chunks(a.shape[1])
-        .map(|r| r.iter().map(|&x| x as f32).collect())
-        .collect()
-}
+use bridge_common::{copy_traj, f32_rows, load_all, rows, sample};
 
 #[test]
 fn sample_counts_texts_frames_states_actions() {

@@ -108,3 +108,12 @@ pub fn copy_traj(row: &Row, tmp: &Path) -> PathBuf {
     copy_tree(&src, &dst);
     dst
 }
+
+/// The rows of a 2-D numpy array (any numeric dtype) as f32 vectors.
+pub fn f32_rows(v: &avdc_pickle::Value) -> Vec<Vec<f32>> {
+    let a = v.as_ndarray().unwrap();
+    let flat = a.to_f64_vec().unwrap();
+    flat.chunks(a.shape[1])
+        .map(|r| r.iter().map(|&x| x as f32).collect())
+        .collect()
+}
