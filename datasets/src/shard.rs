@@ -175,6 +175,38 @@ struct OpenShard {
     rows: u64,
     frames: u64,
     first_global_index: u64,
+    /// Bytes of the file whose write-out to disk has been started (see [`OpenShard::start_writeback`]).
+    writeback_from: u64,
+}
+
+/// Start the disk write-out of a shard's bytes every this many bytes.
+const WRITEBACK_STEP: u64 = 4 << 20;
+
+impl OpenShard {
+    /// Starts the kernel's write-out of the bytes handed to it so far, without waiting for it (Linux
+    /// `sync_file_range(SYNC_FILE_RANGE_WRITE)`, every [`WRITEBACK_STEP`] bytes), so the fsync at close waits
+    /// for the last few MiB rather than the whole shard. Why: on the 30 MB Meta-World dense shard that fsync
+    /// was a 22 ms wait with both CPUs idle, about a tenth of the whole ingest. Only a hint: errors are left
+    /// to the fsync, which reports them; elsewhere than Linux it does nothing.
+    fn start_writeback(&mut self) {
+        let sink = self.writer.get_ref();
+        let handed = sink.bytes - sink.inner.buffer().len() as u64;
+        if handed < self.writeback_from + WRITEBACK_STEP {
+            return;
+        }
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let fd = sink.inner.get_ref().as_raw_fd();
+            let (from, len) = (
+                self.writeback_from as i64,
+                (handed - self.writeback_from) as i64,
+            );
+            // SAFETY: `fd` is the open shard file this writer owns; the call reads only its integer arguments.
+            let _ = unsafe { libc::sync_file_range(fd, from, len, libc::SYNC_FILE_RANGE_WRITE) };
+        }
+        self.writeback_from = handed;
+    }
 }
 
 /// Writes records into size-bounded shards in a folder. See the module docs.
@@ -261,6 +293,7 @@ impl ShardWriter {
                 path: open.tmp.clone(),
                 source,
             })?;
+        open.start_writeback();
         open.rows += records.len() as u64;
         open.frames += records.iter().map(|r| r.frames.len() as u64).sum::<u64>();
         self.next_global += records.len() as u64;
@@ -314,6 +347,7 @@ impl ShardWriter {
             rows: 0,
             frames: 0,
             first_global_index: self.next_global,
+            writeback_from: 0,
         })
     }
 
@@ -330,6 +364,7 @@ impl ShardWriter {
             rows,
             frames,
             first_global_index,
+            writeback_from: _,
         } = open;
         let sink = writer.into_inner().map_err(|source| ShardError::Arrow {
             path: tmp.clone(),
