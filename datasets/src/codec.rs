@@ -144,6 +144,44 @@ pub fn decode_rgb8(bytes: &[u8]) -> Result<RgbImage, CodecError> {
     })
 }
 
+/// Checks that PNG/JPEG bytes decode, without keeping the pixels.
+///
+/// Why not [`decode_rgb8`]: ingest verifies every source frame it stores as it is, and a fresh image per frame
+/// (allocated, zeroed, page-faulted and freed: 230 KB for a 320×240 frame) cost about 5% of a passthrough
+/// ingest, more with two threads, whose frees unmap pages under each other. A PNG decodes here with the png
+/// decoder `image` itself uses, with the same checks (chunk CRCs, the zlib stream and its Adler-32, row filters,
+/// the data length), into a buffer each thread keeps. JPEG goes through [`decode_rgb8`].
+pub fn verify_decodes(bytes: &[u8]) -> Result<(), CodecError> {
+    let kind = sniff(bytes)?;
+    if kind == EncodedKind::Jpeg {
+        return decode_rgb8(bytes).map(drop);
+    }
+    let fail = |e: png::DecodingError| CodecError::Decode {
+        kind,
+        message: e.to_string(),
+    };
+    let (w, h) = encoded_dimensions(bytes)?;
+    check_size(w, h)?;
+    let mut reader = png::Decoder::new(Cursor::new(bytes))
+        .read_info()
+        .map_err(fail)?;
+    let need = reader
+        .output_buffer_size()
+        .ok_or_else(|| CodecError::Decode {
+            kind,
+            message: "image too large for this platform".into(),
+        })?;
+    thread_local! {
+        static PIXELS: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+    }
+    PIXELS.with_borrow_mut(|buf| {
+        if buf.len() < need {
+            buf.resize(need, 0);
+        }
+        reader.next_frame(&mut buf[..need]).map(drop).map_err(fail)
+    })
+}
+
 /// Wraps raw RGB8 bytes as an image, checking the length.
 pub fn raw_rgb8(bytes: &[u8], width: u32, height: u32) -> Result<RgbImage, CodecError> {
     check_size(width, height)?;

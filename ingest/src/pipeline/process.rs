@@ -311,7 +311,7 @@ pub fn process_loaded(
                         }
                     }
                     (None, Frame::Encoded(bytes)) => {
-                        codec::decode_rgb8(bytes).map_err(|e| fail(e.to_string()))?;
+                        codec::verify_decodes(bytes).map_err(|e| fail(e.to_string()))?;
                     }
                     // Raw pixels kept as raw: pass 1 checked their length, there is nothing to decode.
                     (None, Frame::Rgb8 { .. }) => {}
