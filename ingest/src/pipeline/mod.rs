@@ -7,6 +7,10 @@
 //!   memory stays bounded however large the input is. A unit's per-frame work (decode, verify, compress) runs
 //!   in parallel on a rayon pool of `jobs` threads, results kept in frame order (`work.rs` says why the
 //!   workers are not rayon jobs themselves).
+//! - **`--jobs 1` is one core.** With one job there is no worker thread: the writer loads and processes each
+//!   unit itself, then writes it, so a one-CPU job-array slot is not oversubscribed by a writer thread running
+//!   beside the worker (the writer's sha256, copies and writes are ~12% of a core on passthrough ingest).
+//!   With more jobs the writer runs beside the `jobs` workers and overlaps its writes with their work.
 //! - **Kill safety.** Shards are written as `*.arrow.tmp` and renamed; `progress.json` is rewritten after each
 //!   shard; `manifest.json` is written last. A folder without a manifest is unfinished and every reader refuses it.
 //! - **Resume.** `--resume` re-verifies the shards listed in `progress.json` by sha256 and continues after the last
@@ -58,7 +62,8 @@ pub struct IngestConfig {
     pub out: PathBuf,
     /// `--format` (None: auto-detect per input).
     pub format: Option<String>,
-    /// Worker threads.
+    /// Threads doing the per-unit and per-frame work (1: everything on the calling thread's turn, see the
+    /// module docs).
     pub jobs: usize,
     /// `--resume`.
     pub resume: bool,
@@ -533,8 +538,9 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
 
     let result: Result<(), IngestError> = std::thread::scope(|scope| {
         let reorder = &work.reorder;
+        let inline = cfg.jobs == 1;
         let mut outcome = Ok(());
-        for k in 0..cfg.jobs {
+        for k in 0..if inline { 0 } else { cfg.jobs } {
             let spawned = std::thread::Builder::new()
                 .name(format!("avdc-ingest-{k}"))
                 .spawn_scoped(scope, || work.worker());
@@ -552,7 +558,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
                 units.len(),
                 start_unit,
                 skip_videos,
-                reorder,
+                &work,
+                inline,
                 &mut writer,
                 &mut progress,
                 &mut metas,

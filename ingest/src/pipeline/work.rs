@@ -66,6 +66,29 @@ pub(super) struct Work<'a> {
 }
 
 impl Work<'_> {
+    /// Loads and processes unit `i` on the pool; a reader's panic becomes a reject of the unit.
+    pub(super) fn run(&self, i: usize) -> UnitResult {
+        let (reader, unit) = &self.units[i];
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.pool.install(|| run_unit(*reader, unit, self.frames))
+        }))
+        .unwrap_or_else(|panic| {
+            let msg = panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_default();
+            UnitResult {
+                videos: vec![],
+                rejects: vec![Reject {
+                    path: unit.key.clone(),
+                    reason: format!("reader `{}` panicked: {msg}", reader.name()),
+                }],
+                warnings: vec![],
+            }
+        })
+    }
+
     /// One worker: takes units from the shared counter until none are left or the writer aborts.
     pub(super) fn worker(&self) {
         let reorder = &self.reorder;
@@ -83,25 +106,7 @@ impl Work<'_> {
                     taken = reorder.room.wait(taken).unwrap_or_else(|p| p.into_inner());
                 }
             }
-            let (reader, unit) = &self.units[i];
-            let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                self.pool.install(|| run_unit(*reader, unit, self.frames))
-            }))
-            .unwrap_or_else(|panic| {
-                let msg = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_default();
-                UnitResult {
-                    videos: vec![],
-                    rejects: vec![Reject {
-                        path: unit.key.clone(),
-                        reason: format!("reader `{}` panicked: {msg}", reader.name()),
-                    }],
-                    warnings: vec![],
-                }
-            });
+            let res = self.run(i);
             reorder
                 .slots
                 .lock()

@@ -1,12 +1,14 @@
-//! The writer side of the pipeline: takes unit results in order from the reorder buffer, records rejects,
-//! refuses duplicate ids, writes videos and records the resume state after every completed shard.
+//! The writer side of the pipeline: takes unit results in order from the reorder buffer (or, with one job,
+//! processes each unit itself), records rejects, refuses duplicate ids, writes videos and records the resume
+//! state after every completed shard.
 
 use std::collections::HashMap;
 
 use avdc_datasets::shard::{ShardWriter, VideoMeta};
 
 use super::state::{self, Progress, ShardDone};
-use super::{IngestConfig, IngestError, Processed, Reorder};
+use super::work::Work;
+use super::{IngestConfig, IngestError, Processed};
 use crate::source::Reject;
 
 fn meta_of(p: &Processed) -> VideoMeta {
@@ -36,7 +38,8 @@ pub(super) fn write_in_order(
     total: usize,
     start_unit: usize,
     skip_videos: usize,
-    reorder: &Reorder,
+    work: &Work,
+    inline: bool,
     writer: &mut ShardWriter,
     progress: &mut Progress,
     metas: &mut Vec<VideoMeta>,
@@ -46,17 +49,22 @@ pub(super) fn write_in_order(
 ) -> Result<(), IngestError> {
     let mut frames_total: u64 = metas.iter().map(|m| m.num_frames as u64).sum();
     for idx in start_unit..total {
-        let res = {
+        let res = if inline {
+            work.run(idx)
+        } else {
+            let reorder = &work.reorder;
             let mut slots = reorder.slots.lock().unwrap_or_else(|p| p.into_inner());
-            loop {
+            let res = loop {
                 if let Some(r) = slots.remove(&idx) {
                     break r;
                 }
                 slots = reorder.ready.wait(slots).unwrap_or_else(|p| p.into_inner());
-            }
+            };
+            drop(slots);
+            *reorder.taken.lock().unwrap_or_else(|p| p.into_inner()) = idx + 1;
+            reorder.room.notify_all();
+            res
         };
-        *reorder.taken.lock().unwrap_or_else(|p| p.into_inner()) = idx + 1;
-        reorder.room.notify_all();
         let skip = if idx == start_unit { skip_videos } else { 0 };
         // A shard that ends before this unit's first video must not count this unit's rejects and warnings:
         // a resume from (idx, 0) records them again.
