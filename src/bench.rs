@@ -6,7 +6,8 @@
 //! - `ingest passthrough` and `ingest --resize 128x128 --codec raw`, each with `--jobs 1` and `--jobs 2`;
 //!
 //! and the ratios the issue sets targets for (passthrough ≥ 0.8× read+decode, re-encode ≥ 0.8× its limit,
-//! 2 jobs ≥ 1.8× one). Each figure is the best of `--repeat` runs. Default input:
+//! 2 jobs ≥ 1.8× one). `--repeat` rounds each run all six once, interleaved; each figure is given as the best
+//! and the median over rounds, each ratio as best/best and as the median of the per-round ratios. Default input:
 //! `$AVDC_SHARED_DATA/metaworld-avdc-dense` (`../shared/data` beside the workspace when unset).
 
 use std::path::{Path, PathBuf};
@@ -26,7 +27,7 @@ use crate::exit;
 pub struct BenchArgs {
     /// Meta-World-layout input (default: $AVDC_SHARED_DATA/metaworld-avdc-dense).
     pub dir: Option<PathBuf>,
-    /// Runs per figure (the best is reported).
+    /// Rounds (each runs all six measurements once; best and median over rounds are reported).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
 }
@@ -38,18 +39,21 @@ fn default_dir() -> PathBuf {
     base.join("metaworld-avdc-dense")
 }
 
-fn best_of(
-    repeat: usize,
-    mut f: impl FnMut() -> anyhow::Result<u64>,
-) -> anyhow::Result<(u64, f64)> {
-    let mut best = f64::INFINITY;
-    let mut frames = 0;
-    for _ in 0..repeat.max(1) {
-        let t = Instant::now();
-        frames = f()?;
-        best = best.min(t.elapsed().as_secs_f64());
+/// Seconds of one call of `f` and the frames it handled.
+fn timed(f: impl FnOnce() -> anyhow::Result<u64>) -> anyhow::Result<(u64, f64)> {
+    let t = Instant::now();
+    let frames = f()?;
+    Ok((frames, t.elapsed().as_secs_f64()))
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
     }
-    Ok((frames, best))
 }
 
 fn read_decode(dir: &Path, resize: bool) -> anyhow::Result<u64> {
@@ -121,52 +125,83 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         codec: Some(CodecChoice::Raw),
         ..FrameOptions::default()
     };
-    let rows = [
-        (
-            "read+decode (1 thread)",
-            best_of(r, || read_decode(&dir, false))?,
-        ),
-        (
-            "read+decode+resize 128x128 (1 thread)",
-            best_of(r, || read_decode(&dir, true))?,
-        ),
-        (
-            "ingest passthrough --jobs 1",
-            best_of(r, || ingest_once(&dir, 1, passthrough))?,
-        ),
-        (
-            "ingest passthrough --jobs 2",
-            best_of(r, || ingest_once(&dir, 2, passthrough))?,
-        ),
-        (
-            "ingest --resize 128x128 --codec raw --jobs 1",
-            best_of(r, || ingest_once(&dir, 1, raw))?,
-        ),
-        (
-            "ingest --resize 128x128 --codec raw --jobs 2",
-            best_of(r, || ingest_once(&dir, 2, raw))?,
-        ),
+    let names = [
+        "read+decode (1 thread)",
+        "read+decode+resize 128x128 (1 thread)",
+        "ingest passthrough --jobs 1",
+        "ingest passthrough --jobs 2",
+        "ingest --resize 128x128 --codec raw --jobs 1",
+        "ingest --resize 128x128 --codec raw --jobs 2",
     ];
-    println!("input: {} (best of {r})", dir.display());
-    let fps: Vec<f64> = rows.iter().map(|(_, (n, s))| *n as f64 / s).collect();
-    for ((name, (n, s)), f) in rows.iter().zip(&fps) {
-        println!("{name:<48} {n:>6} frames {s:>8.3} s {f:>9.1} frames/s");
+    // Rounds of all six, so each ratio compares runs made moments apart (this VM's speed drifts by tens of
+    // percent over seconds); the ratios are reported as the median over rounds next to best-of-all-rounds.
+    let mut secs: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+    let mut frames = [0u64; 6];
+    for _ in 0..r.max(1) {
+        let round = [
+            timed(|| read_decode(&dir, false))?,
+            timed(|| read_decode(&dir, true))?,
+            timed(|| ingest_once(&dir, 1, passthrough))?,
+            timed(|| ingest_once(&dir, 2, passthrough))?,
+            timed(|| ingest_once(&dir, 1, raw))?,
+            timed(|| ingest_once(&dir, 2, raw))?,
+        ];
+        for (k, (n, t)) in round.into_iter().enumerate() {
+            frames[k] = n;
+            secs[k].push(t);
+        }
     }
+    if std::env::var_os("AVDC_BENCH_VERBOSE").is_some() {
+        for (name, s) in names.iter().zip(&secs) {
+            eprintln!("{name}: {s:.3?}");
+        }
+    }
+    println!("input: {} ({r} rounds of all six)", dir.display());
     println!(
-        "passthrough / read+decode          {:.2} (target >= 0.8)",
-        fps[2] / fps[0]
+        "{:<48} {:>6} {:>14} {:>14}",
+        "", "frames", "best frames/s", "median"
+    );
+    let fps = |k: usize, t: f64| frames[k] as f64 / t;
+    for (k, name) in names.iter().enumerate() {
+        let best = secs[k].iter().copied().fold(f64::INFINITY, f64::min);
+        let med = median(&mut secs[k].clone());
+        println!(
+            "{name:<48} {:>6} {:>14.1} {:>14.1}",
+            frames[k],
+            fps(k, best),
+            fps(k, med)
+        );
+    }
+    let ratio = |num: usize, den: usize| {
+        let best = |k: usize| fps(k, secs[k].iter().copied().fold(f64::INFINITY, f64::min));
+        let mut per_round: Vec<f64> = secs[num]
+            .iter()
+            .zip(&secs[den])
+            .map(|(a, b)| fps(num, *a) / fps(den, *b))
+            .collect();
+        let lo = per_round.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = per_round.iter().copied().fold(0.0, f64::max);
+        format!(
+            "best/best {:.2}, per-round median {:.2} (range {lo:.2}-{hi:.2})",
+            best(num) / best(den),
+            median(&mut per_round)
+        )
+    };
+    println!(
+        "passthrough / read+decode        {} (target >= 0.8)",
+        ratio(2, 0)
     );
     println!(
-        "re-encode / decode+resize limit    {:.2} (target >= 0.8)",
-        fps[4] / fps[1]
+        "re-encode / decode+resize limit  {} (target >= 0.8)",
+        ratio(4, 1)
     );
     println!(
-        "passthrough jobs 2 / jobs 1        {:.2} (target >= 1.8)",
-        fps[3] / fps[2]
+        "passthrough jobs 2 / jobs 1      {} (target >= 1.8)",
+        ratio(3, 2)
     );
     println!(
-        "re-encode jobs 2 / jobs 1          {:.2} (target >= 1.8)",
-        fps[5] / fps[4]
+        "re-encode jobs 2 / jobs 1        {} (target >= 1.8)",
+        ratio(5, 4)
     );
     Ok(())
 }

@@ -30,7 +30,8 @@ pub struct IngestArgs {
     /// Reader to use for every input: metaworld, ithor, bridge_raw, bridge_numpy, rlds, videos, frames, lerobot.
     #[arg(long)]
     pub format: Option<String>,
-    /// Worker threads (output bytes are identical for any value). Default: the number of CPUs.
+    /// Worker threads (output bytes are identical for any value); 1 runs everything on one thread, for a one-CPU
+    /// job-array slot. Default: the number of CPUs.
     #[arg(long)]
     pub jobs: Option<usize>,
     /// Continue an interrupted ingest into --out: keeps shards verified by sha256, redoes the rest.
