@@ -13,7 +13,8 @@
 //!   `jpeg` q95);
 //! - `cli`: the whole `avdc-ingest VIDEO --format videos --out DIR` run — [`pipeline::ingest`] with the
 //!   configuration the binary builds from those arguments (`--jobs` = the number of CPUs), i.e. decode, PNG,
-//!   verification, shard writing with sha256, manifest. With `AVDC_INGEST_BIN` naming a built `avdc-ingest`
+//!   verification, shard writing with sha256, manifest; and `cli --resize 64x48`, the README's human-video
+//!   workflow (frames scaled by ffmpeg while decoding to the Bridge preset's 64×48, then PNG). With `AVDC_INGEST_BIN` naming a built `avdc-ingest`
 //!   binary (`cargo build --bin avdc-ingest`), `cli-bin` runs that program too.
 
 use std::path::{Path, PathBuf};
@@ -86,18 +87,22 @@ fn ours(video: &Path, info: &VideoInfo, enc: FrameEncoding) -> (f64, usize, usiz
     (s, d.frames.len(), bytes)
 }
 
-/// The configuration `avdc-ingest VIDEO --format videos --out OUT -q` builds (see `avdc::ingest_cmd::config`).
-fn cli_config(video: &Path, out: PathBuf) -> IngestConfig {
+/// The configuration `avdc-ingest VIDEO --format videos --out OUT -q [--resize WxH]` builds (see
+/// `avdc::ingest_cmd::config`: `--resize` goes to both the frame options and the video reader, which has ffmpeg
+/// scale while decoding).
+fn cli_config(video: &Path, out: PathBuf, resize: Option<(u32, u32)>) -> IngestConfig {
     let mut cfg = IngestConfig::new(vec![video.to_path_buf()], out);
     cfg.format = Some("videos".into());
     cfg.jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
+    cfg.frames.resize = resize;
+    cfg.reader.resize = resize;
     cfg
 }
 
-fn cli(video: &Path, tmp: &Path, run: usize) -> (f64, u64, u64) {
-    let out = tmp.join(format!("cli-{run}"));
+fn cli(video: &Path, tmp: &Path, run: usize, resize: Option<(u32, u32)>) -> (f64, u64, u64) {
+    let out = tmp.join(format!("cli-{run}-{}", resize.map_or(0, |r| r.0)));
     let t = Instant::now();
-    let report = pipeline::ingest(&cli_config(video, out.clone())).expect("ingest");
+    let report = pipeline::ingest(&cli_config(video, out.clone(), resize)).expect("ingest");
     let s = t.elapsed().as_secs_f64();
     assert!(
         !report.has_rejects(),
@@ -174,6 +179,7 @@ fn main() {
         "avdc decode_video png",
         "avdc decode_video jpeg q95",
         "cli: ingest --format videos",
+        "cli: ingest ... --resize 64x48",
     ];
     if bin.is_some() {
         names.push("cli-bin: avdc-ingest binary");
@@ -201,8 +207,11 @@ fn main() {
             t.push(s);
             held.push(bytes);
         }
-        let (s, k, shard_bytes) = cli(&video, tmp.path(), run);
+        let (s, k, shard_bytes) = cli(&video, tmp.path(), run, None);
         assert_eq!(k as usize, n, "ingest frame count");
+        t.push(s);
+        let (s, k, _) = cli(&video, tmp.path(), run, Some((64, 48)));
+        assert_eq!(k as usize, n, "ingest --resize frame count");
         t.push(s);
         if let Some(b) = &bin {
             t.push(cli_bin(b, &video, tmp.path(), run));
