@@ -1,12 +1,13 @@
 //! `avdc-ingest-bench [DIR]`: ingest throughput next to the cost of merely reading and decoding the same frames.
 //!
 //! Not a test: it prints frames/s for
-//! - `read+decode`: read every frame file and decode it with the decoder ingest uses (one thread);
+//! - `read+decode`: read every frame file and decode it with the decoder ingest uses, on one thread and on two
+//!   (the decode's own scaling on the machine: the ceiling for ingest's 2-jobs/1-job ratio);
 //! - `read+decode+resize`: the same plus the 128×128 bilinear resize and the raw copy (the re-encode limit);
 //! - `ingest passthrough` and `ingest --resize 128x128 --codec raw`, each with `--jobs 1` and `--jobs 2`;
 //!
 //! and the ratios the issue sets targets for (passthrough ≥ 0.8× read+decode, re-encode ≥ 0.8× its limit,
-//! 2 jobs ≥ 1.8× one). `--repeat` rounds each run all six once, interleaved; each figure is given as the best
+//! 2 jobs ≥ 1.8× one). `--repeat` rounds each run all seven once, interleaved; each figure is given as the best
 //! and the median over rounds, each ratio as best/best and as the median of the per-round ratios. Default input:
 //! `$AVDC_SHARED_DATA/metaworld-avdc-dense` (`../shared/data` beside the workspace when unset).
 
@@ -27,7 +28,7 @@ use crate::exit;
 pub struct BenchArgs {
     /// Meta-World-layout input (default: $AVDC_SHARED_DATA/metaworld-avdc-dense).
     pub dir: Option<PathBuf>,
-    /// Rounds (each runs all six measurements once; best and median over rounds are reported).
+    /// Rounds (each runs all seven measurements once; best and median over rounds are reported).
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
 }
@@ -56,33 +57,48 @@ fn median(v: &mut [f64]) -> f64 {
     }
 }
 
-fn read_decode(dir: &Path, resize: bool) -> anyhow::Result<u64> {
+/// Reads and decodes every frame (`resize`: then the 128×128 resize) on `threads` threads: units in parallel,
+/// each unit's frames in parallel, as ingest schedules them. With 2 threads it is the scaling ceiling of the
+/// decode itself on this machine, the reference for ingest's 2-jobs/1-job ratio.
+fn read_decode(dir: &Path, resize: bool, threads: usize) -> anyhow::Result<u64> {
+    use rayon::prelude::*;
     let reader = MetaworldReader;
     let (units, _) = reader.discover(dir);
-    let mut n = 0u64;
-    for u in &units {
-        for v in reader.load(u).videos {
-            for f in v.frames {
-                let avdc_datasets::Frame::Encoded(bytes) = f else {
-                    bail!("unexpected decoded frame")
-                };
-                let img = codec::decode_rgb8(&bytes)?;
-                if resize {
-                    let small = image::imageops::resize(
-                        &img,
-                        128,
-                        128,
-                        image::imageops::FilterType::Triangle,
-                    );
-                    std::hint::black_box(small.into_raw());
-                } else {
-                    std::hint::black_box(&img);
-                }
-                n += 1;
-            }
+    let one = |bytes: &[u8]| -> anyhow::Result<()> {
+        let img = codec::decode_rgb8(bytes)?;
+        if resize {
+            let small =
+                image::imageops::resize(&img, 128, 128, image::imageops::FilterType::Triangle);
+            std::hint::black_box(small.into_raw());
+        } else {
+            std::hint::black_box(&img);
         }
-    }
-    Ok(n)
+        Ok(())
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("benchmark thread pool")?;
+    pool.install(|| {
+        units
+            .par_iter()
+            .map(|u| -> anyhow::Result<u64> {
+                let frames: Vec<_> = reader
+                    .load(u)
+                    .videos
+                    .into_iter()
+                    .flat_map(|v| v.frames)
+                    .collect();
+                frames
+                    .par_iter()
+                    .map(|f| match f {
+                        avdc_datasets::Frame::Encoded(bytes) => one(bytes).map(|()| 1),
+                        _ => bail!("unexpected decoded frame"),
+                    })
+                    .sum()
+            })
+            .sum()
+    })
 }
 
 fn ingest_once(dir: &Path, jobs: usize, frames: FrameOptions) -> anyhow::Result<u64> {
@@ -127,20 +143,22 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     };
     let names = [
         "read+decode (1 thread)",
+        "read+decode (2 threads)",
         "read+decode+resize 128x128 (1 thread)",
         "ingest passthrough --jobs 1",
         "ingest passthrough --jobs 2",
         "ingest --resize 128x128 --codec raw --jobs 1",
         "ingest --resize 128x128 --codec raw --jobs 2",
     ];
-    // Rounds of all six, so each ratio compares runs made moments apart (this VM's speed drifts by tens of
+    // Rounds of all seven, so each ratio compares runs made moments apart (this VM's speed drifts by tens of
     // percent over seconds); the ratios are reported as the median over rounds next to best-of-all-rounds.
     let mut secs: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
-    let mut frames = [0u64; 6];
+    let mut frames = [0u64; 7];
     for _ in 0..r.max(1) {
         let round = [
-            timed(|| read_decode(&dir, false))?,
-            timed(|| read_decode(&dir, true))?,
+            timed(|| read_decode(&dir, false, 1))?,
+            timed(|| read_decode(&dir, false, 2))?,
+            timed(|| read_decode(&dir, true, 1))?,
             timed(|| ingest_once(&dir, 1, passthrough))?,
             timed(|| ingest_once(&dir, 2, passthrough))?,
             timed(|| ingest_once(&dir, 1, raw))?,
@@ -156,7 +174,7 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
             eprintln!("{name}: {s:.3?}");
         }
     }
-    println!("input: {} ({r} rounds of all six)", dir.display());
+    println!("input: {} ({r} rounds of all seven)", dir.display());
     println!(
         "{:<48} {:>6} {:>14} {:>14}",
         "", "frames", "best frames/s", "median"
@@ -189,19 +207,23 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
     };
     println!(
         "passthrough / read+decode        {} (target >= 0.8)",
-        ratio(2, 0)
+        ratio(3, 0)
     );
     println!(
         "re-encode / decode+resize limit  {} (target >= 0.8)",
-        ratio(4, 1)
+        ratio(5, 2)
     );
     println!(
         "passthrough jobs 2 / jobs 1      {} (target >= 1.8)",
-        ratio(3, 2)
+        ratio(4, 3)
     );
     println!(
         "re-encode jobs 2 / jobs 1        {} (target >= 1.8)",
-        ratio(5, 4)
+        ratio(6, 5)
+    );
+    println!(
+        "read+decode 2 threads / 1 thread {} (the decode's own scaling on this machine)",
+        ratio(1, 0)
     );
     Ok(())
 }
