@@ -538,9 +538,11 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
 
     let result: Result<(), IngestError> = std::thread::scope(|scope| {
         let reorder = &work.reorder;
+        // One job: no worker threads, the writer runs each unit itself (module docs).
         let inline = cfg.jobs == 1;
+        let workers = if inline { 0 } else { cfg.jobs };
         let mut outcome = Ok(());
-        for k in 0..if inline { 0 } else { cfg.jobs } {
+        for k in 0..workers {
             let spawned = std::thread::Builder::new()
                 .name(format!("avdc-ingest-{k}"))
                 .spawn_scoped(scope, || work.worker());
