@@ -160,9 +160,13 @@ pub fn verify_decodes(bytes: &[u8]) -> Result<(), CodecError> {
         kind,
         message: e.to_string(),
     };
-    let (w, h) = encoded_dimensions(bytes)?;
-    check_size(w, h)?;
-    let mut reader = png::Decoder::new(Cursor::new(bytes))
+    // Absurd sizes are refused from the header, as decode_rgb8 does; and the decoder's own allocations get the
+    // same allowance `image` gives it there (png's default is 64 MiB), so both accept the same files.
+    encoded_dimensions(bytes)?;
+    let limits = png::Limits {
+        bytes: (MAX_PIXELS * 8) as usize,
+    };
+    let mut reader = png::Decoder::new_with_limits(Cursor::new(bytes), limits)
         .read_info()
         .map_err(fail)?;
     let need = reader

@@ -50,6 +50,13 @@ fn valid_images_of_each_colour_type_verify() {
         ),
         ("jpeg", encode_jpeg(&rgb, 90).unwrap()),
     ];
+    // Larger than the png crate's default 64 MiB decode limit (5000x4500x3 = 67.5 MB), well within ours.
+    let big = RgbImage::from_pixel(5000, 4500, image::Rgb([40, 90, 160]));
+    let cases = [
+        cases,
+        vec![("rgb8 over png's default limit", encode_png(&big).unwrap())],
+    ]
+    .concat();
     for (what, bytes) in &cases {
         verify_decodes(bytes).unwrap_or_else(|e| panic!("{what}: {e}"));
         agree(bytes, what);
