@@ -175,37 +175,128 @@ struct OpenShard {
     rows: u64,
     frames: u64,
     first_global_index: u64,
-    /// Bytes of the file whose write-out to disk has been started (see [`OpenShard::start_writeback`]).
-    writeback_from: u64,
+    /// Bytes handed to the kernel when the last background flush was asked for.
+    flushed_to: u64,
+    /// Flushes the file to disk while it is written; started at the first step.
+    syncer: Option<BackgroundSync>,
 }
 
-/// Start the disk write-out of a shard's bytes every this many bytes.
-const WRITEBACK_STEP: u64 = 4 << 20;
+/// Ask for a background flush of a shard every this many bytes.
+const SYNC_STEP: u64 = 1 << 20;
 
 impl OpenShard {
-    /// Starts the kernel's write-out of the bytes handed to it so far, without waiting for it (Linux
-    /// `sync_file_range(SYNC_FILE_RANGE_WRITE)`, every [`WRITEBACK_STEP`] bytes), so the fsync at close waits
-    /// for the last few MiB rather than the whole shard. Why: on the 30 MB Meta-World dense shard that fsync
-    /// was a 22 ms wait with both CPUs idle, about a tenth of the whole ingest. Only a hint: errors are left
-    /// to the fsync, which reports them; elsewhere than Linux it does nothing.
-    fn start_writeback(&mut self) {
+    /// Every [`SYNC_STEP`] bytes handed to the kernel, asks the background thread to flush the file to disk
+    /// (`fdatasync`), so the fsync at close only has the last step left to wait for. Why: on this project's VMs a
+    /// flush costs about 1.3 ms per MB written since the previous flush, however long ago the kernel wrote the
+    /// pages (the host's cache is what gets flushed; `sync_file_range` did not shorten it). The 17 MB Meta-World
+    /// dense shard waited 20–25 ms in its final fsync with both CPUs idle, a tenth of the ingest and all serial.
+    fn request_sync(&mut self) {
         let sink = self.writer.get_ref();
         let handed = sink.bytes - sink.inner.buffer().len() as u64;
-        if handed < self.writeback_from + WRITEBACK_STEP {
+        if handed < self.flushed_to + SYNC_STEP {
             return;
         }
-        #[cfg(target_os = "linux")]
-        {
-            use std::os::fd::AsRawFd;
-            let fd = sink.inner.get_ref().as_raw_fd();
-            let (from, len) = (
-                self.writeback_from as i64,
-                (handed - self.writeback_from) as i64,
-            );
-            // SAFETY: `fd` is the open shard file this writer owns; the call reads only its integer arguments.
-            let _ = unsafe { libc::sync_file_range(fd, from, len, libc::SYNC_FILE_RANGE_WRITE) };
+        self.flushed_to = handed;
+        if self.syncer.is_none() {
+            // Without a clone of the handle or a thread, the fsync at close does all the flushing.
+            self.syncer = sink
+                .inner
+                .get_ref()
+                .try_clone()
+                .ok()
+                .and_then(BackgroundSync::start);
         }
-        self.writeback_from = handed;
+        if let Some(s) = &self.syncer {
+            s.request();
+        }
+    }
+}
+
+/// A thread that runs `fdatasync` on a shard file whenever asked, one at a time, coalescing requests.
+///
+/// The clone shares the writer's open file description, so an error that a background flush sees would not
+/// be seen again by the fsync at close (Linux reports a write-back error once per description): the first
+/// error is kept and [`BackgroundSync::finish`] returns it.
+struct BackgroundSync {
+    shared: std::sync::Arc<(std::sync::Mutex<SyncState>, std::sync::Condvar)>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+#[derive(Default)]
+struct SyncState {
+    requested: u64,
+    stop: bool,
+    error: Option<std::io::Error>,
+}
+
+impl BackgroundSync {
+    fn start(file: File) -> Option<BackgroundSync> {
+        let shared = std::sync::Arc::new((
+            std::sync::Mutex::new(SyncState::default()),
+            std::sync::Condvar::new(),
+        ));
+        let theirs = shared.clone();
+        let thread = std::thread::Builder::new()
+            .name("avdc-shard-sync".into())
+            .spawn(move || {
+                let (state, wake) = &*theirs;
+                let mut served = 0u64;
+                loop {
+                    let Ok(mut st) = state.lock() else { return };
+                    while st.requested == served && !st.stop {
+                        st = match wake.wait(st) {
+                            Ok(g) => g,
+                            Err(_) => return,
+                        };
+                    }
+                    if st.stop {
+                        return; // the fsync at close flushes whatever is left
+                    }
+                    served = st.requested;
+                    drop(st);
+                    let result = file.sync_data();
+                    if let (Err(e), Ok(mut st)) = (result, state.lock()) {
+                        st.error.get_or_insert(e);
+                    }
+                }
+            })
+            .ok()?;
+        Some(BackgroundSync {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    fn request(&self) {
+        if let Ok(mut st) = self.shared.0.lock() {
+            st.requested += 1;
+        }
+        self.shared.1.notify_one();
+    }
+
+    /// Waits for the flush in progress, if any, and returns the first error a flush saw.
+    fn finish(mut self) -> std::io::Result<()> {
+        self.stop();
+        match self.shared.0.lock() {
+            Ok(mut st) => st.error.take().map_or(Ok(()), Err),
+            Err(_) => Err(std::io::Error::other("background flush thread panicked")),
+        }
+    }
+
+    fn stop(&mut self) {
+        if let Ok(mut st) = self.shared.0.lock() {
+            st.stop = true;
+        }
+        self.shared.1.notify_one();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for BackgroundSync {
+    fn drop(&mut self) {
+        self.stop();
     }
 }
 
@@ -293,7 +384,7 @@ impl ShardWriter {
                 path: open.tmp.clone(),
                 source,
             })?;
-        open.start_writeback();
+        open.request_sync();
         open.rows += records.len() as u64;
         open.frames += records.iter().map(|r| r.frames.len() as u64).sum::<u64>();
         self.next_global += records.len() as u64;
@@ -347,7 +438,8 @@ impl ShardWriter {
             rows: 0,
             frames: 0,
             first_global_index: self.next_global,
-            writeback_from: 0,
+            flushed_to: 0,
+            syncer: None,
         })
     }
 
@@ -364,7 +456,8 @@ impl ShardWriter {
             rows,
             frames,
             first_global_index,
-            writeback_from: _,
+            flushed_to: _,
+            syncer,
         } = open;
         let sink = writer.into_inner().map_err(|source| ShardError::Arrow {
             path: tmp.clone(),
@@ -379,10 +472,13 @@ impl ShardWriter {
             path: tmp.clone(),
             source: e.into_error(),
         })?;
-        f.sync_all().map_err(|source| ShardError::Io {
-            path: tmp.clone(),
-            source,
-        })?;
+        syncer
+            .map_or(Ok(()), BackgroundSync::finish)
+            .and_then(|()| f.sync_all())
+            .map_err(|source| ShardError::Io {
+                path: tmp.clone(),
+                source,
+            })?;
         drop(f);
         fs::rename(&tmp, &path).map_err(|source| ShardError::Io {
             path: path.clone(),
