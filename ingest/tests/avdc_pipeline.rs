@@ -317,3 +317,95 @@ fn library_ingest_matches_the_source_and_refuses_bad_configs() {
         Err(IngestError::Undetected(_))
     ));
 }
+
+/// The shard files of a finished or unfinished ingest, by name.
+fn shard_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "arrow"))
+        .map(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            (name, std::fs::read(&p).unwrap())
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let dest = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_tree(&e.path(), &dest);
+        } else {
+            std::fs::copy(e.path(), dest).unwrap();
+        }
+    }
+}
+
+/// With several jobs the pool thread that parks the next unit writes it (`pipeline/work.rs`); an error while
+/// writing (here `--stop-after-shards` and `--strict`) must stop every worker, surface as the run's error and
+/// leave a folder that `--resume` completes to the bytes of an uninterrupted run.
+#[test]
+fn errors_while_writing_stop_every_job_count_the_same_way() {
+    let tmp = tempfile::tempdir().unwrap();
+    let input = shared_data("metaworld-avdc-dense");
+    let cfg_for = |out: &str, jobs: usize| {
+        let mut c = IngestConfig::new(vec![input.clone()], tmp.path().join(out));
+        c.jobs = jobs;
+        c.shard_bytes = 2 << 20;
+        c
+    };
+    pipeline::ingest(&cfg_for("whole", 1)).unwrap();
+    let whole = shard_files(&tmp.path().join("whole"));
+    assert!(whole.len() > 4, "{} shards", whole.len());
+
+    for jobs in [2, 3] {
+        let name = format!("stopped{jobs}");
+        let mut c = cfg_for(&name, jobs);
+        c.stop_after_shards = Some(2);
+        match pipeline::ingest(&c) {
+            Err(IngestError::Stopped(2)) => {}
+            other => panic!("--jobs {jobs}: {:?}", other.map(|r| r.manifest.frames)),
+        }
+        assert!(!tmp.path().join(&name).join("manifest.json").exists());
+        assert_eq!(shard_files(&tmp.path().join(&name)), whole[..2].to_vec());
+        let mut again = cfg_for(&name, jobs);
+        again.resume = true;
+        let report = pipeline::ingest(&again).unwrap();
+        assert_eq!(report.resumed_shards, 2);
+        assert!(
+            shard_files(&tmp.path().join(&name)) == whole,
+            "--jobs {jobs}: resumed bytes differ"
+        );
+    }
+
+    // A corrupt frame in the middle of the input: --strict stops there with that file's name, whatever --jobs.
+    let bad = tmp.path().join("bad-input");
+    copy_tree(&input, &bad);
+    let frame = bad.join("metaworld_dataset/button-press-topdown/corner/000/05.png");
+    let bytes = std::fs::read(&frame).unwrap();
+    std::fs::write(&frame, &bytes[..bytes.len() / 2]).unwrap();
+    for jobs in [1, 2, 3] {
+        let mut c = IngestConfig::new(vec![bad.clone()], tmp.path().join(format!("strict{jobs}")));
+        c.jobs = jobs;
+        c.strict = true;
+        match pipeline::ingest(&c) {
+            Err(IngestError::Strict(r)) => {
+                assert!(
+                    r.path.contains("button-press-topdown"),
+                    "--jobs {jobs}: {r:?}"
+                )
+            }
+            other => panic!("--jobs {jobs}: {:?}", other.map(|r| r.manifest.frames)),
+        }
+        assert!(
+            !tmp.path()
+                .join(format!("strict{jobs}/manifest.json"))
+                .exists()
+        );
+    }
+}

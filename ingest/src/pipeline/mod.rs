@@ -3,14 +3,14 @@
 //! Why this shape:
 //! - **Deterministic bytes.** Units are discovered in sorted order and written strictly in that order, whatever
 //!   `--jobs` is: `jobs` worker threads take units from a shared counter and park their results in a reorder
-//!   buffer; the writer (the calling thread) takes them by index. The buffer holds at most `4 × jobs` units, so
+//!   buffer, and the results are written strictly by index. The buffer holds at most `4 × jobs` units, so
 //!   memory stays bounded however large the input is. A unit's per-frame work (decode, verify, compress) runs
 //!   in parallel on a rayon pool of `jobs` threads, results kept in frame order (`work.rs` says why the
 //!   workers are not rayon jobs themselves).
-//! - **`--jobs 1` is one core.** With one job there is no worker thread: the writer loads and processes each
-//!   unit itself, then writes it, so a one-CPU job-array slot is not oversubscribed by a writer thread running
-//!   beside the worker (the writer's sha256, copies and writes are ~12% of a core on passthrough ingest).
-//!   With more jobs the writer runs beside the `jobs` workers and overlaps its writes with their work.
+//! - **`jobs` CPUs, not more.** No thread of its own writes: with one job the calling thread loads, processes
+//!   and writes each unit, so a one-CPU job-array slot is not oversubscribed; with more, the pool thread that
+//!   parks the next unit in order writes it (`work.rs` says why; the writer's sha256, copies and writes are
+//!   ~12% of a core on passthrough ingest).
 //! - **Kill safety.** Shards are written as `*.arrow.tmp` and renamed; `progress.json` is rewritten after each
 //!   shard; `manifest.json` is written last. A folder without a manifest is unfinished and every reader refuses it.
 //! - **Resume.** `--resume` re-verifies the shards listed in `progress.json` by sha256 and continues after the last
@@ -28,7 +28,7 @@ mod write;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize};
 use std::sync::{Condvar, Mutex};
 
 use avdc_datasets::manifest::{MANIFEST_FILE, Manifest, PartInfo, is_plain_file_name};
@@ -522,10 +522,10 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         window: 4 * cfg.jobs,
         reorder: Reorder {
             slots: Mutex::new(BTreeMap::new()),
-            ready: Condvar::new(),
             taken: Mutex::new(start_unit),
             room: Condvar::new(),
             abort: AtomicBool::new(false),
+            failed: Mutex::new(None),
         },
         pool: rayon::ThreadPoolBuilder::new()
             .num_threads(cfg.jobs)
@@ -535,45 +535,55 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     };
     let mut reporter = state::Reporter::new(total as u64, cfg.quiet);
     let mut new_shards = 0usize;
+    let frames_total = metas.iter().map(|m| m.num_frames as u64).sum();
+    let mut sink = write::Sink {
+        cfg,
+        start_unit,
+        skip_videos,
+        writer: &mut writer,
+        progress: &mut progress,
+        metas: &mut metas,
+        seen: &mut seen,
+        reporter: &mut reporter,
+        new_shards: &mut new_shards,
+        frames_total,
+    };
 
-    let result: Result<(), IngestError> = std::thread::scope(|scope| {
-        let reorder = &work.reorder;
-        // One job: no worker threads, the writer runs each unit itself (module docs).
-        let inline = cfg.jobs == 1;
-        let workers = if inline { 0 } else { cfg.jobs };
-        let mut outcome = Ok(());
-        for k in 0..workers {
-            let spawned = std::thread::Builder::new()
-                .name(format!("avdc-ingest-{k}"))
-                .spawn_scoped(scope, || work.worker());
-            if let Err(e) = spawned {
-                outcome = Err(IngestError::Usage(format!(
-                    "--jobs {}: could not start worker thread {k}: {e}",
-                    cfg.jobs
-                )));
-                break;
+    let result: Result<(), IngestError> = if cfg.jobs == 1 {
+        // One job: no worker threads, this thread runs and writes each unit itself (module docs).
+        work.run_inline(start_unit, &mut sink)
+    } else {
+        let sink = Mutex::new(sink);
+        let spawned = std::thread::scope(|scope| {
+            for k in 0..cfg.jobs {
+                let spawned = std::thread::Builder::new()
+                    .name(format!("avdc-ingest-{k}"))
+                    .spawn_scoped(scope, || work.worker(&sink));
+                if let Err(e) = spawned {
+                    work.abort();
+                    return Err(IngestError::Usage(format!(
+                        "--jobs {}: could not start worker thread {k}: {e}",
+                        cfg.jobs
+                    )));
+                }
             }
+            Ok(())
+        });
+        let failed = work
+            .reorder
+            .failed
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .take();
+        let written = *work.reorder.taken.lock().unwrap_or_else(|p| p.into_inner());
+        match (spawned, failed) {
+            (Err(e), _) | (Ok(()), Some(e)) => Err(e),
+            (Ok(()), None) if written < total => Err(IngestError::Usage(format!(
+                "internal error: the workers stopped after {written} of {total} units"
+            ))),
+            (Ok(()), None) => Ok(()),
         }
-        if outcome.is_ok() {
-            outcome = write::write_in_order(
-                cfg,
-                units.len(),
-                start_unit,
-                skip_videos,
-                &work,
-                inline,
-                &mut writer,
-                &mut progress,
-                &mut metas,
-                &mut seen,
-                &mut reporter,
-                &mut new_shards,
-            );
-        }
-        reorder.abort.store(true, Ordering::SeqCst);
-        reorder.room.notify_all();
-        outcome
-    });
+    };
     reporter.finish();
     result?;
 

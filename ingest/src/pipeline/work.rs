@@ -8,12 +8,19 @@
 //! `jobs` loops run on their own threads (the only place that blocks on the window) and each hands its unit to
 //! the pool with [`rayon::ThreadPool::install`]; a job stolen there is a whole unit, which never blocks on the
 //! window and always finishes.
+//!
+//! Why there is no writer thread: the pool thread that parks a unit writes every parked unit that is next in
+//! order, unless another thread is writing (a `try_lock`, never a wait). A writer thread of its own was a third
+//! runnable thread on two CPUs each time a unit arrived; the kernel then time-sliced two threads on one CPU
+//! while the other sat idle for up to 10 ms before it moved one (seen in `perf` timelines of `--jobs 2` on the
+//! 2-CPU VM), and passthrough `--jobs 2` reached only ~1.7× `--jobs 1`. Now exactly `jobs` threads run.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Condvar, Mutex};
+use std::sync::{Condvar, Mutex, TryLockError};
 
-use super::{FrameOptions, Processed, process_loaded};
+use super::write::Sink;
+use super::{FrameOptions, IngestError, Processed, process_loaded};
 use crate::source::{FrameOrigin, Reject, SourceReader, Unit, Warning};
 
 /// The result of loading and processing one unit.
@@ -44,14 +51,15 @@ fn run_unit(reader: &dyn SourceReader, unit: &Unit, frames: &FrameOptions) -> Un
     res
 }
 
-/// Reorder buffer shared by the workers and the writer.
+/// Reorder buffer shared by the workers and whoever writes.
 pub(super) struct Reorder {
     pub(super) slots: Mutex<BTreeMap<usize, UnitResult>>,
-    pub(super) ready: Condvar,
-    /// Index of the next unit the writer will take (workers wait while `i >= taken + window`).
+    /// Index of the next unit to be written (workers wait while `i >= taken + window`).
     pub(super) taken: Mutex<usize>,
     pub(super) room: Condvar,
     pub(super) abort: AtomicBool,
+    /// The first error writing met; set together with `abort`.
+    pub(super) failed: Mutex<Option<IngestError>>,
 }
 
 /// What the workers share.
@@ -65,12 +73,16 @@ pub(super) struct Work<'a> {
     pub(super) pool: rayon::ThreadPool,
 }
 
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 impl Work<'_> {
-    /// Loads and processes unit `i` on the pool; a reader's panic becomes a reject of the unit.
-    pub(super) fn run(&self, i: usize) -> UnitResult {
+    /// Loads and processes unit `i` on the current thread; a reader's panic becomes a reject of the unit.
+    fn run_caught(&self, i: usize) -> UnitResult {
         let (reader, unit) = &self.units[i];
         std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            self.pool.install(|| run_unit(*reader, unit, self.frames))
+            run_unit(*reader, unit, self.frames)
         }))
         .unwrap_or_else(|panic| {
             let msg = panic
@@ -89,8 +101,69 @@ impl Work<'_> {
         })
     }
 
-    /// One worker: takes units from the shared counter until none are left or the writer aborts.
-    pub(super) fn worker(&self) {
+    /// One job: loads, processes and writes every unit from `start` in order on the calling thread (its frames
+    /// on the one-thread pool, so a reader's rayon calls stay on it too).
+    pub(super) fn run_inline(&self, start: usize, sink: &mut Sink) -> Result<(), IngestError> {
+        for i in start..self.units.len() {
+            let res = self.pool.install(|| self.run_caught(i));
+            sink.write_unit(i, res)?;
+        }
+        Ok(())
+    }
+
+    /// Records that writing failed: the first error is kept, and every worker stops taking units.
+    fn fail(&self, e: IngestError) {
+        lock(&self.reorder.failed).get_or_insert(e);
+        self.abort();
+    }
+
+    /// Stops the workers (they finish the unit in hand, then leave).
+    pub(super) fn abort(&self) {
+        self.reorder.abort.store(true, Ordering::SeqCst);
+        self.reorder.room.notify_all();
+    }
+
+    /// Writes the parked units that are next in order, if no other thread is writing. Called by the pool
+    /// thread that just parked a unit, so writing takes a CPU of the pool's instead of being a thread of its own.
+    fn drain(&self, sink: &Mutex<Sink>) {
+        let reorder = &self.reorder;
+        loop {
+            let mut s = match sink.try_lock() {
+                Ok(s) => s,
+                // Another thread is writing; it looks again for this unit after it lets go (below).
+                Err(TryLockError::WouldBlock) => return,
+                Err(TryLockError::Poisoned(_)) => {
+                    self.fail(IngestError::Usage("the shard writer panicked".into()));
+                    return;
+                }
+            };
+            loop {
+                if reorder.abort.load(Ordering::SeqCst) {
+                    return;
+                }
+                let next = *lock(&reorder.taken);
+                let Some(res) = lock(&reorder.slots).remove(&next) else {
+                    break;
+                };
+                *lock(&reorder.taken) = next + 1;
+                reorder.room.notify_all();
+                if let Err(e) = s.write_unit(next, res) {
+                    self.fail(e);
+                    return;
+                }
+            }
+            drop(s);
+            // A unit parked while this thread held the writer found it busy and left it to this thread.
+            let next = *lock(&reorder.taken);
+            if !lock(&reorder.slots).contains_key(&next) {
+                return;
+            }
+        }
+    }
+
+    /// One worker: takes units from the shared counter until none are left or writing failed; each unit runs
+    /// on the pool and, once parked, is written there by [`Work::drain`].
+    pub(super) fn worker(&self, sink: &Mutex<Sink>) {
         let reorder = &self.reorder;
         loop {
             if reorder.abort.load(Ordering::Relaxed) {
@@ -101,18 +174,19 @@ impl Work<'_> {
                 break;
             }
             {
-                let mut taken = reorder.taken.lock().unwrap_or_else(|p| p.into_inner());
+                let mut taken = lock(&reorder.taken);
                 while i >= *taken + self.window && !reorder.abort.load(Ordering::Relaxed) {
                     taken = reorder.room.wait(taken).unwrap_or_else(|p| p.into_inner());
                 }
             }
-            let res = self.run(i);
-            reorder
-                .slots
-                .lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .insert(i, res);
-            reorder.ready.notify_all();
+            if reorder.abort.load(Ordering::Relaxed) {
+                break;
+            }
+            self.pool.install(|| {
+                let res = self.run_caught(i);
+                lock(&reorder.slots).insert(i, res);
+                self.drain(sink);
+            });
         }
     }
 }

@@ -1,13 +1,12 @@
-//! The writer side of the pipeline: takes unit results in order from the reorder buffer (or, with one job,
-//! processes each unit itself), records rejects, refuses duplicate ids, writes videos and records the resume
-//! state after every completed shard.
+//! The writer side of the pipeline: given each unit's result in order, records rejects, refuses duplicate ids,
+//! writes videos and records the resume state after every completed shard.
 
 use std::collections::HashMap;
 
 use avdc_datasets::shard::{ShardWriter, VideoMeta};
 
 use super::state::{self, Progress, ShardDone};
-use super::work::Work;
+use super::work::UnitResult;
 use super::{IngestConfig, IngestError, Processed};
 use crate::source::Reject;
 
@@ -32,40 +31,32 @@ fn meta_of(p: &Processed) -> VideoMeta {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(super) fn write_in_order(
-    cfg: &IngestConfig,
-    total: usize,
-    start_unit: usize,
-    skip_videos: usize,
-    work: &Work,
-    inline: bool,
-    writer: &mut ShardWriter,
-    progress: &mut Progress,
-    metas: &mut Vec<VideoMeta>,
-    seen: &mut HashMap<String, usize>,
-    reporter: &mut state::Reporter,
-    new_shards: &mut usize,
-) -> Result<(), IngestError> {
-    let mut frames_total: u64 = metas.iter().map(|m| m.num_frames as u64).sum();
-    for idx in start_unit..total {
-        let res = if inline {
-            work.run(idx)
+/// Everything writing a unit changes: the shard writer, the resume state, the metadata gathered for the stats,
+/// the ids seen and the progress display. With one job the calling thread owns it; with more it sits behind a
+/// mutex that whichever pool thread finished the next unit in order takes (`work.rs`).
+pub(super) struct Sink<'a> {
+    pub(super) cfg: &'a IngestConfig,
+    pub(super) start_unit: usize,
+    pub(super) skip_videos: usize,
+    pub(super) writer: &'a mut ShardWriter,
+    pub(super) progress: &'a mut Progress,
+    pub(super) metas: &'a mut Vec<VideoMeta>,
+    pub(super) seen: &'a mut HashMap<String, usize>,
+    pub(super) reporter: &'a mut state::Reporter,
+    pub(super) new_shards: &'a mut usize,
+    pub(super) frames_total: u64,
+}
+
+impl Sink<'_> {
+    /// Writes unit `idx`'s result; units must come in order, starting at `start_unit`.
+    pub(super) fn write_unit(&mut self, idx: usize, res: UnitResult) -> Result<(), IngestError> {
+        let cfg = self.cfg;
+        let progress = &mut *self.progress;
+        let skip = if idx == self.start_unit {
+            self.skip_videos
         } else {
-            let reorder = &work.reorder;
-            let mut slots = reorder.slots.lock().unwrap_or_else(|p| p.into_inner());
-            let res = loop {
-                if let Some(r) = slots.remove(&idx) {
-                    break r;
-                }
-                slots = reorder.ready.wait(slots).unwrap_or_else(|p| p.into_inner());
-            };
-            drop(slots);
-            *reorder.taken.lock().unwrap_or_else(|p| p.into_inner()) = idx + 1;
-            reorder.room.notify_all();
-            res
+            0
         };
-        let skip = if idx == start_unit { skip_videos } else { 0 };
         // A shard that ends before this unit's first video must not count this unit's rejects and warnings:
         // a resume from (idx, 0) records them again.
         let (rejects_before, warnings_before) = (progress.rejects.len(), progress.warnings.len());
@@ -80,7 +71,7 @@ pub(super) fn write_in_order(
         }
         let n_videos = res.videos.len();
         for (v, p) in res.videos.into_iter().enumerate().skip(skip) {
-            if let Some(&first) = seen.get(&p.record.video_id) {
+            if let Some(&first) = self.seen.get(&p.record.video_id) {
                 let r = Reject {
                     path: p.record.source_path.clone(),
                     reason: format!(
@@ -94,12 +85,14 @@ pub(super) fn write_in_order(
                 progress.rejects.push(r);
                 continue;
             }
-            let before = writer.next_global_index();
+            let before = self.writer.next_global_index();
             let meta = meta_of(&p);
-            let done = writer.write(std::slice::from_ref(&p.record), p.codec)?;
-            seen.insert(meta.video_id.clone(), metas.len());
-            frames_total += meta.num_frames as u64;
-            metas.push(meta);
+            let done = self
+                .writer
+                .write(std::slice::from_ref(&p.record), p.codec)?;
+            self.seen.insert(meta.video_id.clone(), self.metas.len());
+            self.frames_total += meta.num_frames as u64;
+            self.metas.push(meta);
             for entry in done {
                 let end = entry.first_global_index + entry.rows;
                 let (next_unit, next_video) = if end == before {
@@ -122,18 +115,18 @@ pub(super) fn write_in_order(
                     warnings,
                 });
                 progress.write(&cfg.out)?;
-                *new_shards += 1;
-                if cfg.stop_after_shards.is_some_and(|n| *new_shards >= n) {
-                    return Err(IngestError::Stopped(*new_shards));
+                *self.new_shards += 1;
+                if cfg.stop_after_shards.is_some_and(|n| *self.new_shards >= n) {
+                    return Err(IngestError::Stopped(*self.new_shards));
                 }
             }
         }
-        reporter.update(
+        self.reporter.update(
             (idx + 1) as u64,
-            metas.len() as u64,
-            frames_total,
+            self.metas.len() as u64,
+            self.frames_total,
             progress.rejects.len(),
         );
+        Ok(())
     }
-    Ok(())
 }
