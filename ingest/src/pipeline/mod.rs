@@ -587,6 +587,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     reporter.finish();
     result?;
 
+    // No progress record for the last shard: the manifest, written next, is the record of a finished run. If
+    // the run dies in between, `--resume` finds the last shard unrecorded, deletes it and writes it again.
     if let Some(entry) = writer.finish()? {
         progress.shards.push(ShardDone {
             entry,
@@ -595,7 +597,6 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             rejects: progress.rejects.len(),
             warnings: progress.warnings.len(),
         });
-        progress.write(&cfg.out)?;
     }
     let shards: Vec<ShardEntry> = progress.shards.iter().map(|d| d.entry.clone()).collect();
     let manifest = Manifest {
