@@ -101,14 +101,19 @@ fn read_decode(dir: &Path, resize: bool, threads: usize) -> anyhow::Result<u64> 
     })
 }
 
-fn ingest_once(dir: &Path, jobs: usize, frames: FrameOptions) -> anyhow::Result<u64> {
+/// One ingest into a fresh temporary folder; the seconds cover `pipeline::ingest` only, not making and deleting
+/// the folder (deleting a 17 MB shard is file-system work of the benchmark, not of ingest).
+fn ingest_once(dir: &Path, jobs: usize, frames: FrameOptions) -> anyhow::Result<(u64, f64)> {
     let out = tempfile::tempdir().context("temporary output folder")?;
     let mut cfg = IngestConfig::new(vec![dir.to_path_buf()], out.path().join("ds"));
     cfg.jobs = jobs;
     cfg.frames = frames;
     cfg.format = Some("metaworld".into());
+    let t = Instant::now();
     let report = pipeline::ingest(&cfg)?;
-    Ok(report.manifest.frames)
+    let secs = t.elapsed().as_secs_f64();
+    drop(out);
+    Ok((report.manifest.frames, secs))
 }
 
 /// Runs the benchmark with `argv` and returns the exit code.
@@ -159,10 +164,10 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
             timed(|| read_decode(&dir, false, 1))?,
             timed(|| read_decode(&dir, false, 2))?,
             timed(|| read_decode(&dir, true, 1))?,
-            timed(|| ingest_once(&dir, 1, passthrough))?,
-            timed(|| ingest_once(&dir, 2, passthrough))?,
-            timed(|| ingest_once(&dir, 1, raw))?,
-            timed(|| ingest_once(&dir, 2, raw))?,
+            ingest_once(&dir, 1, passthrough)?,
+            ingest_once(&dir, 2, passthrough)?,
+            ingest_once(&dir, 1, raw)?,
+            ingest_once(&dir, 2, raw)?,
         ];
         for (k, (n, t)) in round.into_iter().enumerate() {
             frames[k] = n;
