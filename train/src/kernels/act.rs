@@ -16,7 +16,8 @@ pub fn exp(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     const ROUND: f32 = 12_582_912.0; // 1.5·2^23: adding it rounds to an integer
     let x = x.clamp(-87.336_54, 88.722_83);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    let t = x * LOG2E + ROUND;
+    let n = t - ROUND;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     let mut p = 1.0 / 5040.0;
     p = p * r + 1.0 / 720.0;
@@ -26,11 +27,15 @@ pub fn exp(x: f32) -> f32 {
     p = p * r + 0.5;
     p = p * r + 1.0;
     p = p * r + 1.0;
-    // 2^n: n ∈ [-126, 128]; for n = 128 split the scale to stay finite.
-    let ni = n as i32;
+    // 2^n: n ∈ [-126, 128]; for n = 128 split the scale to stay finite. Wrapping integer ops: the clamp
+    // bounds n, and an overflow check's branch would keep the loops over this function from vectorising
+    // in the dev profile (checks on), where tests and the demo run: 10 ns an element instead of ~1.
+    // n read from t's mantissa (t = 1.5·2^23 + n lies in [2^23, 2^24), one unit per integer), not by
+    // a float-to-int cast, whose saturation fix-ups also kept the loop scalar.
+    let ni = (t.to_bits() as i32).wrapping_sub(ROUND.to_bits() as i32);
     let half = ni >> 1;
-    let s1 = f32::from_bits(((half + 127) as u32) << 23);
-    let s2 = f32::from_bits(((ni - half + 127) as u32) << 23);
+    let s1 = f32::from_bits((half.wrapping_add(127) as u32) << 23);
+    let s2 = f32::from_bits((ni.wrapping_sub(half).wrapping_add(127) as u32) << 23);
     p * s1 * s2
 }
 
