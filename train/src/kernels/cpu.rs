@@ -228,6 +228,10 @@ fn im2col(sh: &SpatialShape, xb: &[f32], cols: &mut [f32]) {
                 for f in 0..sh.f {
                     let plane = &xb[(ci * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
                     let out = &mut row[f * ho * wo..][..ho * wo];
+                    if s == 1 {
+                        shifted_plane(plane, out, sh.w, (ylo, yhi), (xlo, xhi), (dy, dx), p);
+                        continue;
+                    }
                     for oy in 0..ho {
                         let orow = &mut out[oy * wo..][..wo];
                         if oy < ylo || oy >= yhi {
@@ -249,6 +253,46 @@ fn im2col(sh: &SpatialShape, xb: &[f32], cols: &mut [f32]) {
                     }
                 }
             }
+        }
+    }
+}
+
+/// One im2col plane of a stride-1 conv (`Ho = H`, `Wo = W`): `out[oy, ox] = plane[oy + dy − p, ox + dx − p]`
+/// inside the valid rows `ylo..yhi` and columns `xlo..xhi`, zero outside.
+///
+/// Why not row by row: with stride 1 the valid rows of `out` are one contiguous run of `plane` shifted by
+/// `(dy − p)·W + (dx − p)`; the only elements that run gets wrong are the ones that wrap into the next or
+/// previous row, which are exactly the out-of-range columns, zeroed afterwards. One copy per plane instead of
+/// one per row: on the tiny preset's 32-pixel rows the per-row copies and their index checks cost 6.5% of
+/// the instructions of a training step's forward (callgrind, batch 1: 2.021 G → 1.890 G).
+fn shifted_plane(
+    plane: &[f32],
+    out: &mut [f32],
+    w: usize,
+    (ylo, yhi): (usize, usize),
+    (xlo, xhi): (usize, usize),
+    (dy, dx): (usize, usize),
+    p: usize,
+) {
+    let len = out.len();
+    let (lo, hi) = (ylo * w, yhi * w);
+    out[..lo].fill(0.0);
+    out[hi..].fill(0.0);
+    if lo < hi {
+        // out[i] = plane[i + shift] for i in lo..hi, with shift = (dy − p)·w + (dx − p) (may be negative);
+        // where i + shift falls outside the plane the column is out of range and zeroed below.
+        let shift = (dy * w + dx) as isize - (p * w + p) as isize;
+        let first = lo.max((-shift).max(0) as usize);
+        let last = hi.min((len as isize - shift).max(0) as usize);
+        if first < last {
+            let src = (first as isize + shift) as usize;
+            out[first..last].copy_from_slice(&plane[src..src + (last - first)]);
+        }
+        out[lo..first.max(lo).min(hi)].fill(0.0);
+        out[last.max(lo).min(hi)..hi].fill(0.0);
+        for r in out[lo..hi].chunks_exact_mut(w) {
+            r[..xlo].fill(0.0);
+            r[xhi..].fill(0.0);
         }
     }
 }
@@ -725,7 +769,39 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
-    const SHAPES: [SpatialShape; 4] = [
+    // Stride 1 with k = 3 and k = 5 (a kernel wider than the image: rows and columns only partly valid, and
+    // one-pixel planes), the cases of `shifted_plane`; stride 2 with k = 3 and 5; a pointwise conv.
+    const SHAPES: [SpatialShape; 7] = [
+        SpatialShape {
+            b: 1,
+            ci: 2,
+            f: 2,
+            h: 3,
+            w: 4,
+            co: 3,
+            k: 5,
+            s: 1,
+        },
+        SpatialShape {
+            b: 1,
+            ci: 2,
+            f: 1,
+            h: 1,
+            w: 6,
+            co: 2,
+            k: 3,
+            s: 1,
+        },
+        SpatialShape {
+            b: 1,
+            ci: 1,
+            f: 2,
+            h: 1,
+            w: 1,
+            co: 2,
+            k: 5,
+            s: 1,
+        },
         SpatialShape {
             b: 2,
             ci: 3,
