@@ -151,6 +151,9 @@ pub enum IngestError {
     /// The run stopped on request (`stop_after_shards`), leaving an unfinished folder.
     #[error("stopped after {0} shards (unfinished; continue with --resume)")]
     Stopped(usize),
+    /// A bug of ours, not of the input (the folder is left unfinished; `--resume` continues it).
+    #[error("internal error: {0} (the output is unfinished; --resume continues it)")]
+    Internal(String),
 }
 
 /// What a finished run did.
@@ -578,8 +581,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         let written = *work.reorder.taken.lock().unwrap_or_else(|p| p.into_inner());
         match (spawned, failed) {
             (Err(e), _) | (Ok(()), Some(e)) => Err(e),
-            (Ok(()), None) if written < total => Err(IngestError::Usage(format!(
-                "internal error: the workers stopped after {written} of {total} units"
+            (Ok(()), None) if written < total => Err(IngestError::Internal(format!(
+                "the workers stopped after {written} of {total} units"
             ))),
             (Ok(()), None) => Ok(()),
         }

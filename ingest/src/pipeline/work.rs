@@ -133,7 +133,7 @@ impl Work<'_> {
                 // Another thread is writing; it looks again for this unit after it lets go (below).
                 Err(TryLockError::WouldBlock) => return,
                 Err(TryLockError::Poisoned(_)) => {
-                    self.fail(IngestError::Usage("the shard writer panicked".into()));
+                    self.fail(IngestError::Internal("the shard writer panicked".into()));
                     return;
                 }
             };
