@@ -17,6 +17,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use avdc_datasets::codec;
 use avdc_ingest::avdc::MetaworldReader;
+use avdc_ingest::bench::median;
 use avdc_ingest::pipeline::{self, CodecChoice, FrameOptions, IngestConfig};
 use avdc_ingest::source::SourceReader;
 
@@ -45,16 +46,6 @@ fn timed(f: impl FnOnce() -> anyhow::Result<u64>) -> anyhow::Result<(u64, f64)> 
     let t = Instant::now();
     let frames = f()?;
     Ok((frames, t.elapsed().as_secs_f64()))
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
 }
 
 /// Reads and decodes every frame (`resize`: then the 128×128 resize) on `threads` threads: units in parallel,

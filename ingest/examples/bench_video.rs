@@ -14,13 +14,15 @@
 //! - `cli`: the whole `avdc-ingest VIDEO --format videos --out DIR` run — [`pipeline::ingest`] with the
 //!   configuration the binary builds from those arguments (`--jobs` = the number of CPUs), i.e. decode, PNG,
 //!   verification, shard writing with sha256, manifest; and `cli --resize 64x48`, the README's human-video
-//!   workflow (frames scaled by ffmpeg while decoding to the Bridge preset's 64×48, then PNG). With `AVDC_INGEST_BIN` naming a built `avdc-ingest`
-//!   binary (`cargo build --bin avdc-ingest`), `cli-bin` runs that program too.
+//!   workflow (frames scaled by ffmpeg while decoding to the Bridge preset's 64×48, then PNG). With
+//!   `AVDC_INGEST_BIN` naming a built `avdc-ingest` binary (`cargo build --bin avdc-ingest`), `cli-bin` runs that
+//!   program too.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
+use avdc_ingest::bench::median;
 use avdc_ingest::pipeline::{self, IngestConfig};
 use avdc_ingest::video::decode::{FrameEncoding, FrameStream, decode_video};
 use avdc_ingest::video::geometry::Transform;
@@ -128,16 +130,6 @@ fn cli_bin(bin: &Path, video: &Path, tmp: &Path, run: usize) -> f64 {
     assert!(st.success(), "{} failed", bin.display());
     let _ = std::fs::remove_dir_all(&out);
     s
-}
-
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
 }
 
 fn main() {

@@ -5,6 +5,7 @@
 #![deny(missing_docs)]
 
 pub mod avdc;
+pub mod bench;
 pub mod bridge_numpy;
 pub mod bridge_raw;
 pub mod captions;
