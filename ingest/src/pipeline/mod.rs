@@ -537,7 +537,6 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             .map_err(|e| IngestError::Usage(format!("--jobs {}: {e}", cfg.jobs)))?,
     };
     let mut reporter = state::Reporter::new(total as u64, cfg.quiet);
-    let mut new_shards = 0usize;
     let frames_total = metas.iter().map(|m| m.num_frames as u64).sum();
     let mut sink = write::Sink {
         cfg,
@@ -548,7 +547,7 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         metas: &mut metas,
         seen: &mut seen,
         reporter: &mut reporter,
-        new_shards: &mut new_shards,
+        new_shards: 0,
         frames_total,
     };
 

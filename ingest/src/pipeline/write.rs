@@ -43,7 +43,8 @@ pub(super) struct Sink<'a> {
     pub(super) metas: &'a mut Vec<VideoMeta>,
     pub(super) seen: &'a mut HashMap<String, usize>,
     pub(super) reporter: &'a mut state::Reporter,
-    pub(super) new_shards: &'a mut usize,
+    /// Shards this run completed (for `stop_after_shards`).
+    pub(super) new_shards: usize,
     pub(super) frames_total: u64,
 }
 
@@ -115,9 +116,9 @@ impl Sink<'_> {
                     warnings,
                 });
                 progress.write(&cfg.out)?;
-                *self.new_shards += 1;
-                if cfg.stop_after_shards.is_some_and(|n| *self.new_shards >= n) {
-                    return Err(IngestError::Stopped(*self.new_shards));
+                self.new_shards += 1;
+                if cfg.stop_after_shards.is_some_and(|n| self.new_shards >= n) {
+                    return Err(IngestError::Stopped(self.new_shards));
                 }
             }
         }
