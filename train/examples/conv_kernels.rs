@@ -1,9 +1,10 @@
 //! Benchmark (not a test): the fused factorized-conv kernels of `avdc_train::kernels::cpu` at the
-//! tiny preset's shapes (batch 2, 8 frames), in ms and GFLOP/s, next to a plain gemm of the same
-//! size (the ceiling these kernels are built on).
+//! tiny preset's shapes (batch 2, 8 frames) or, with `-- bridge`, the bridge preset's (batch 1,
+//! 6 frames), in ms and GFLOP/s, next to one plain gemm of the forward's size over a whole batch
+//! item's im2col matrix (which the blocked kernels beat where that matrix outgrows the cache).
 //!
-//! `RAYON_NUM_THREADS=1 cargo run -p avdc-train --example conv_kernels` (dev profile: dependencies
-//! at opt-level 2, as the workspace builds everything).
+//! `RAYON_NUM_THREADS=1 cargo run -p avdc-train --example conv_kernels [-- bridge]` (dev profile:
+//! dependencies at opt-level 2, as the workspace builds everything).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -58,22 +59,47 @@ fn gemm_ceiling(m: usize, n: usize, k: usize) -> f64 {
     })
 }
 
+/// `(ci, co, h, w, stride)` of one spatial conv.
+type ConvShape = (usize, usize, usize, usize, usize);
+
 fn main() {
     println!("rayon threads: {}", rayon::current_num_threads());
-    for (ci, co, hw, s) in [
-        (32usize, 32usize, 32usize, 1usize),
-        (64, 32, 32, 1),
-        (32, 32, 32, 2),
-        (64, 64, 16, 1),
-        (128, 128, 8, 1),
-        (256, 128, 8, 1),
-    ] {
+    let bridge = std::env::args().nth(1).as_deref() == Some("bridge");
+    // (ci, co, h, w, stride): the tiny preset's convs (batch 2, 8 frames), or with `bridge` the
+    // bridge preset's (160 channels, 48×64, batch 1, 6 frames).
+    let (b, f, shapes): (usize, usize, &[ConvShape]) = if bridge {
+        (
+            1,
+            6,
+            &[
+                (160, 160, 48, 64, 1),
+                (320, 160, 48, 64, 1),
+                (160, 160, 48, 64, 2),
+                (320, 320, 24, 32, 1),
+                (640, 640, 12, 16, 1),
+            ],
+        )
+    } else {
+        (
+            2,
+            8,
+            &[
+                (32, 32, 32, 32, 1),
+                (64, 32, 32, 32, 1),
+                (32, 32, 32, 32, 2),
+                (64, 64, 16, 16, 1),
+                (128, 128, 8, 8, 1),
+                (256, 128, 8, 8, 1),
+            ],
+        )
+    };
+    for &(ci, co, h, wd, s) in shapes {
         let sh = SpatialShape {
-            b: 2,
+            b,
             ci,
-            f: 8,
-            h: hw,
-            w: hw,
+            f,
+            h,
+            w: wd,
             co,
             k: 3,
             s,
@@ -83,12 +109,12 @@ fn main() {
         let bias = vec![0.0f32; co];
         let dy = vec![0.1f32; sh.out_len()];
         let flop = 2.0 * (sh.out_len() * ci * 9) as f64;
-        println!("spatial 3x3 {ci}->{co} at {hw}x{hw}, stride {s}");
-        let n = sh.out_len() / co / 2;
+        println!("spatial 3x3 {ci}->{co} at {h}x{wd}, stride {s}");
+        let n = sh.out_len() / co / b;
         report(
-            "gemm ceiling (fwd)",
+            "one whole gemm (fwd)",
             flop,
-            2.0 * gemm_ceiling(co, n, ci * 9),
+            b as f64 * gemm_ceiling(co, n, ci * 9),
         );
         report(
             "forward",
@@ -105,9 +131,9 @@ fn main() {
             }),
         );
         let ts = TemporalShape {
-            b: 2,
+            b,
             c: co,
-            f: 8,
+            f,
             p: sh.ho() * sh.wo(),
             kt: 3,
         };

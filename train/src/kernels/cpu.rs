@@ -130,10 +130,16 @@ impl Drop for Scratch {
             return;
         }
         // A thread being torn down has no pool any more; the buffer is then simply freed.
+        // A full pool keeps its largest buffers: a small one is cheap to allocate again, a large
+        // one costs its page faults (or calloc's memset) on every call.
         let _ = POOL.try_with(|p| {
             let mut p = p.borrow_mut();
             if p.len() < Self::POOL_SIZE {
                 p.push(buf);
+            } else if let Some(i) = (0..p.len()).min_by_key(|&i| p[i].capacity())
+                && p[i].capacity() < buf.capacity()
+            {
+                p[i] = buf;
             }
         });
     }
@@ -214,26 +220,96 @@ fn valid_range(n_out: usize, n_in: usize, s: usize, d: usize, p: usize) -> (usiz
     (lo.min(hi), hi)
 }
 
-/// im2col of batch item `xb [Ci, F, H, W]` into `cols [Ci·k·k, F·Ho·Wo]`.
-fn im2col(sh: &SpatialShape, xb: &[f32], cols: &mut [f32]) {
+/// How a conv's im2col matrix is split into column blocks (see [`blocks`]).
+///
+/// Why blocks: the matrix of a whole batch item (9·Ci·F·H·W floats; 99 MB for one of the bridge preset's
+/// 160-channel convs) went out to memory and came back for gemm. Built and multiplied one block at a time it
+/// is still in cache when gemm reads it: the tiny preset's 32-channel convs ran 2.5–3× faster (forward
+/// 13.2 → 5.3 ms, backward 20.9 → 10.5 ms) and the bridge preset's 160-channel ones 1.2–1.7×
+/// (`conv_kernels` example).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Blocking {
+    /// Target size of one block's matrix in bytes (about the L2 cache).
+    pub bytes: usize,
+    /// Fewest columns per block: a gemm over few columns runs below its speed.
+    pub min_cols: usize,
+    /// At least this many columns per output channel of the gemm (see [`blocks`]).
+    pub per_channel: usize,
+}
+
+impl Blocking {
+    /// The blocking every caller uses (measured on the tiny and bridge presets' shapes).
+    pub const DEFAULT: Blocking = Blocking {
+        bytes: 1 << 20,
+        min_cols: 256,
+        per_channel: 2,
+    };
+}
+
+/// The column blocks of a conv's output, as ranges of global output rows `g = f·Ho + oy`
+/// (columns `g0·Wo..g1·Wo`): whole output rows, each block's matrix (`rows` rows) about
+/// `bl.bytes`, at least `bl.min_cols` and `bl.per_channel · m` columns wide.
+///
+/// The last bound is for the weights: every block repacks the weight matrix (`m` by `rows`) and, in the
+/// weight gradient, reads and writes all of `dWᵀ`; that traffic exceeds what the block saves
+/// (`rows · cols` floats each way) once a block has fewer columns than `m`. Convs with many channels on
+/// small images then get a single block, as before.
+fn blocks(sh: &SpatialShape, rows: usize, m: usize, bl: Blocking) -> Vec<(usize, usize)> {
+    let total = sh.f * sh.ho();
+    let cols = (bl.bytes / (4 * rows).max(1))
+        .max(bl.min_cols)
+        .max(bl.per_channel * m);
+    let step = (cols / sh.wo().max(1)).clamp(1, total.max(1));
+    (0..total)
+        .step_by(step)
+        .map(|g0| (g0, (g0 + step).min(total)))
+        .collect()
+}
+
+/// Columns of the widest of `blocks`.
+fn max_cols(sh: &SpatialShape, blocks: &[(usize, usize)]) -> usize {
+    blocks
+        .iter()
+        .map(|(g0, g1)| (g1 - g0) * sh.wo())
+        .max()
+        .unwrap_or(0)
+}
+
+/// im2col of the output rows `g0..g1` of batch item `xb [Ci, F, H, W]` into
+/// `cols [Ci·k·k, (g1 − g0)·Wo]`.
+fn im2col_block(sh: &SpatialShape, xb: &[f32], (g0, g1): (usize, usize), cols: &mut [f32]) {
     let (k, s, p) = (sh.k, sh.s, sh.pad());
     let (ho, wo) = (sh.ho(), sh.wo());
-    let n = sh.n_out();
+    let nb = (g1 - g0) * wo;
+    if nb == 0 {
+        return;
+    }
     for ci in 0..sh.ci {
         for dy in 0..k {
             let (ylo, yhi) = valid_range(ho, sh.h, s, dy, p);
             for dx in 0..k {
                 let (xlo, xhi) = valid_range(wo, sh.w, s, dx, p);
-                let row = &mut cols[((ci * k + dy) * k + dx) * n..][..n];
-                for f in 0..sh.f {
+                let row = &mut cols[((ci * k + dy) * k + dx) * nb..][..nb];
+                for f in g0 / ho..=(g1 - 1) / ho {
+                    // Output rows a..b of frame f fall inside the block.
+                    let (a, b) = (g0.max(f * ho) - f * ho, g1.min((f + 1) * ho) - f * ho);
                     let plane = &xb[(ci * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
-                    let out = &mut row[f * ho * wo..][..ho * wo];
+                    let out = &mut row[(f * ho + a - g0) * wo..][..(b - a) * wo];
                     if s == 1 {
-                        shifted_plane(plane, out, sh.w, (ylo, yhi), (xlo, xhi), (dy, dx), p);
+                        shifted_rows(
+                            plane,
+                            out,
+                            sh.w,
+                            (a, b),
+                            (ylo, yhi),
+                            (xlo, xhi),
+                            (dy, dx),
+                            p,
+                        );
                         continue;
                     }
-                    for oy in 0..ho {
-                        let orow = &mut out[oy * wo..][..wo];
+                    for oy in a..b {
+                        let orow = &mut out[(oy - a) * wo..][..wo];
                         if oy < ylo || oy >= yhi {
                             orow.fill(0.0);
                             continue;
@@ -242,13 +318,8 @@ fn im2col(sh: &SpatialShape, xb: &[f32], cols: &mut [f32]) {
                         let irow = &plane[iy * sh.w..][..sh.w];
                         orow[..xlo].fill(0.0);
                         orow[xhi..].fill(0.0);
-                        if s == 1 {
-                            let ix0 = xlo + dx - p;
-                            orow[xlo..xhi].copy_from_slice(&irow[ix0..ix0 + (xhi - xlo)]);
-                        } else {
-                            for (ox, o) in orow.iter_mut().enumerate().take(xhi).skip(xlo) {
-                                *o = irow[ox * s + dx - p];
-                            }
+                        for (ox, o) in orow.iter_mut().enumerate().take(xhi).skip(xlo) {
+                            *o = irow[ox * s + dx - p];
                         }
                     }
                 }
@@ -257,64 +328,73 @@ fn im2col(sh: &SpatialShape, xb: &[f32], cols: &mut [f32]) {
     }
 }
 
-/// One im2col plane of a stride-1 conv (`Ho = H`, `Wo = W`): `out[oy, ox] = plane[oy + dy − p, ox + dx − p]`
-/// inside the valid rows `ylo..yhi` and columns `xlo..xhi`, zero outside.
+/// The output rows `a..b` of one im2col plane of a stride-1 conv (`Ho = H`, `Wo = W`):
+/// `out[oy − a, ox] = plane[oy + dy − p, ox + dx − p]` inside the valid rows `ylo..yhi` and columns
+/// `xlo..xhi`, zero outside.
 ///
 /// Why not row by row: with stride 1 the valid rows of `out` are one contiguous run of `plane` shifted by
 /// `(dy − p)·W + (dx − p)`; the only elements that run gets wrong are the ones that wrap into the next or
 /// previous row, which are exactly the out-of-range columns, zeroed afterwards. One copy per plane instead of
 /// one per row: on the tiny preset's 32-pixel rows the per-row copies and their index checks cost 6.5% of
 /// the instructions of a training step's forward (callgrind, batch 1: 2.021 G → 1.890 G).
-fn shifted_plane(
+#[allow(clippy::too_many_arguments)]
+fn shifted_rows(
     plane: &[f32],
     out: &mut [f32],
     w: usize,
+    (a, b): (usize, usize),
     (ylo, yhi): (usize, usize),
     (xlo, xhi): (usize, usize),
     (dy, dx): (usize, usize),
     p: usize,
 ) {
-    let len = out.len();
-    let (lo, hi) = (ylo * w, yhi * w);
-    out[..lo].fill(0.0);
-    out[hi..].fill(0.0);
+    // Flat output indices: `out[i − base]` is output element i of the plane.
+    let base = a * w;
+    let ra = ylo.max(a).min(b);
+    let rb = yhi.min(b).max(ra);
+    let (lo, hi) = (ra * w, rb * w);
+    out[..lo - base].fill(0.0);
+    out[hi - base..].fill(0.0);
     if lo < hi {
         // out[i] = plane[i + shift] for i in lo..hi, with shift = (dy − p)·w + (dx − p) (may be negative);
         // where i + shift falls outside the plane the column is out of range and zeroed below.
         let shift = (dy * w + dx) as isize - (p * w + p) as isize;
         let first = lo.max((-shift).max(0) as usize);
-        let last = hi.min((len as isize - shift).max(0) as usize);
+        let last = hi.min((plane.len() as isize - shift).max(0) as usize);
         if first < last {
             let src = (first as isize + shift) as usize;
-            out[first..last].copy_from_slice(&plane[src..src + (last - first)]);
+            out[first - base..last - base].copy_from_slice(&plane[src..src + (last - first)]);
         }
-        out[lo..first.max(lo).min(hi)].fill(0.0);
-        out[last.max(lo).min(hi)..hi].fill(0.0);
-        for r in out[lo..hi].chunks_exact_mut(w) {
+        out[lo - base..first.max(lo).min(hi) - base].fill(0.0);
+        out[last.max(lo).min(hi) - base..hi - base].fill(0.0);
+        for r in out[lo - base..hi - base].chunks_exact_mut(w) {
             r[..xlo].fill(0.0);
             r[xhi..].fill(0.0);
         }
     }
 }
 
-/// Adjoint of [`im2col`]: `dxb [Ci, F, H, W] += col2im(dcols)`.
-fn col2im(sh: &SpatialShape, dcols: &[f32], dxb: &mut [f32]) {
+/// Adjoint of [`im2col_block`]: `dxb [Ci, F, H, W] += col2im(dcols)` for the output rows `g0..g1`.
+fn col2im_block(sh: &SpatialShape, dcols: &[f32], (g0, g1): (usize, usize), dxb: &mut [f32]) {
     let (k, s, p) = (sh.k, sh.s, sh.pad());
     let (ho, wo) = (sh.ho(), sh.wo());
-    let n = sh.n_out();
+    let nb = (g1 - g0) * wo;
+    if nb == 0 {
+        return;
+    }
     for ci in 0..sh.ci {
         for dy in 0..k {
             let (ylo, yhi) = valid_range(ho, sh.h, s, dy, p);
             for dx in 0..k {
                 let (xlo, xhi) = valid_range(wo, sh.w, s, dx, p);
-                let row = &dcols[((ci * k + dy) * k + dx) * n..][..n];
-                for f in 0..sh.f {
+                let row = &dcols[((ci * k + dy) * k + dx) * nb..][..nb];
+                for f in g0 / ho..=(g1 - 1) / ho {
+                    let (a, b) = (g0.max(f * ho) - f * ho, g1.min((f + 1) * ho) - f * ho);
                     let plane = &mut dxb[(ci * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
-                    let src = &row[f * ho * wo..][..ho * wo];
-                    for oy in ylo..yhi {
+                    for oy in a.max(ylo)..b.min(yhi) {
                         let iy = oy * s + dy - p;
                         let irow = &mut plane[iy * sh.w..][..sh.w];
-                        let orow = &src[oy * wo..][..wo];
+                        let orow = &row[(f * ho + oy - g0) * wo..][..wo];
                         if s == 1 {
                             let ix0 = xlo + dx - p;
                             for (d, g) in
@@ -335,49 +415,78 @@ fn col2im(sh: &SpatialShape, dcols: &[f32], dxb: &mut [f32]) {
 }
 
 /// Per-frame k×k conv (stride `s`, padding k/2): `[B, Ci, F, H, W]` → `[B, Co, F, Ho, Wo]`.
+/// The im2col matrix is built and multiplied one column block at a time ([`Blocking`]).
 pub fn spatial_forward(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    spatial_forward_with(sh, x, w, bias, Blocking::DEFAULT)
+}
+
+/// [`spatial_forward`] with a given blocking (the result does not depend on it beyond rounding).
+pub fn spatial_forward_with(
+    sh: &SpatialShape,
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    bl: Blocking,
+) -> Vec<f32> {
     assert_eq!(x.len(), sh.x_len(), "spatial conv: input length");
     assert_eq!(w.len(), sh.co * sh.rows(), "spatial conv: weight length");
     assert_eq!(bias.len(), sh.co, "spatial conv: bias length");
-    let (n, rows) = (sh.n_out(), sh.rows());
+    let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
     let mut out = vec![0.0f32; sh.out_len()];
-    let mut cols = Scratch::new(if sh.is_pointwise() { 0 } else { rows * n });
+    let block_list = if sh.is_pointwise() {
+        vec![(0, sh.f * sh.ho())]
+    } else {
+        blocks(sh, rows, sh.co, bl)
+    };
+    let mut cols = Scratch::new(if sh.is_pointwise() {
+        0
+    } else {
+        rows * max_cols(sh, &block_list)
+    });
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
+    let wmat = Mat {
+        ptr: w.as_ptr(),
+        rs: rows as isize,
+        cs: 1,
+    };
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         let ob = &mut out[bi * sh.co * n..][..sh.co * n];
-        let rhs = if sh.is_pointwise() {
-            xb.as_ptr()
-        } else {
-            im2col(sh, xb, &mut cols);
-            cols.as_ptr()
-        };
-        // out_b [Co, N] = W [Co, rows] · cols [rows, N], then + bias (a write-only gemm is
+        // out_b [Co, cols] = W [Co, rows] · im2col [rows, cols], then + bias (a write-only gemm is
         // faster than accumulating onto a bias-filled output).
-        unsafe {
-            mm(
-                sh.co,
-                n,
-                rows,
-                ob.as_mut_ptr(),
-                n as isize,
-                1,
-                false,
+        for &(g0, g1) in &block_list {
+            let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
+            let rhs = if sh.is_pointwise() {
                 Mat {
-                    ptr: w.as_ptr(),
-                    rs: rows as isize,
-                    cs: 1,
-                },
-                Mat {
-                    ptr: rhs,
+                    ptr: xb.as_ptr(),
                     rs: n as isize,
                     cs: 1,
-                },
-            );
-        }
-        for (o, row) in ob.chunks_exact_mut(n).enumerate() {
-            let b = bias[o];
-            row.iter_mut().for_each(|v| *v += b);
+                }
+            } else {
+                im2col_block(sh, xb, (g0, g1), &mut cols[..rows * nb]);
+                Mat {
+                    ptr: cols.as_ptr(),
+                    rs: nb as isize,
+                    cs: 1,
+                }
+            };
+            unsafe {
+                mm(
+                    sh.co,
+                    nb,
+                    rows,
+                    ob.as_mut_ptr().add(c0),
+                    n as isize,
+                    1,
+                    false,
+                    wmat,
+                    rhs,
+                );
+            }
+            for (o, row) in ob.chunks_exact_mut(n).enumerate() {
+                let b = bias[o];
+                row[c0..c0 + nb].iter_mut().for_each(|v| *v += b);
+            }
         }
     }
     out
@@ -387,7 +496,7 @@ pub fn spatial_forward(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) ->
 /// `dx` is `None` when `need_dx` is false (the input needs no gradient).
 ///
 /// - `dW = Σ_b dY_b · cols_bᵀ`, computed as `dWᵀ = cols_b · dY_bᵀ` (the transposed operand
-///   gemm has to pack is then `dY`, 9·Ci/Co times smaller than `cols`);
+///   gemm has to pack is then `dY`, 9·Ci/Co times smaller than `cols`), block by block;
 /// - `dx` for stride 1 is the "full" correlation of `dY` with the flipped kernel:
 ///   `dx_b = W̃ · im2col(dY_b)` with `W̃[i, (o, ey, ex)] = W[o, i, k−1−ey, k−1−ex]` (a long-K
 ///   gemm, no scatter); for stride > 1 it is `col2im(Wᵀ · dY_b)`.
@@ -398,24 +507,41 @@ pub fn spatial_backward(
     dy: &[f32],
     need_dx: bool,
 ) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    spatial_backward_with(sh, x, w, dy, need_dx, Blocking::DEFAULT)
+}
+
+/// [`spatial_backward`] with a given blocking.
+pub fn spatial_backward_with(
+    sh: &SpatialShape,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    need_dx: bool,
+    bl: Blocking,
+) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
     assert_eq!(
         dy.len(),
         sh.out_len(),
         "spatial conv backward: gradient length"
     );
-    let (n, rows) = (sh.n_out(), sh.rows());
+    let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     let mut dwt = vec![0.0f32; rows * sh.co];
     let mut db = vec![0.0f32; sh.co];
     let mut dx = need_dx.then(|| vec![0.0f32; sh.x_len()]);
     let im2 = !sh.is_pointwise();
-    let mut cols = if im2 {
-        vec![0.0f32; rows * n]
+    let block_list = if im2 {
+        blocks(sh, rows, sh.co, bl)
     } else {
-        Vec::new()
+        vec![(0, sh.f * sh.ho())]
     };
+    let mut cols = Scratch::new(if im2 {
+        rows * max_cols(sh, &block_list)
+    } else {
+        0
+    });
     // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
-    let flipped = (need_dx && im2 && sh.s == 1).then(|| {
+    let mut flipped = (need_dx && im2 && sh.s == 1).then(|| {
         let k = sh.k;
         let mut wf = vec![0.0f32; sh.ci * sh.co * k * k];
         for o in 0..sh.co {
@@ -433,108 +559,124 @@ pub fn spatial_backward(
             co: sh.ci,
             ..*sh
         };
-        (wf, dsh, Scratch::new(sh.co * k * k * n))
+        let dblocks = blocks(&dsh, dsh.rows(), sh.ci, bl);
+        let buf = Scratch::new(dsh.rows() * max_cols(&dsh, &dblocks));
+        (wf, dsh, dblocks, buf)
     });
-    let mut flipped = flipped;
     let mut dcols = Scratch::new(if need_dx && im2 && flipped.is_none() {
-        rows * n
+        rows * max_cols(sh, &block_list)
     } else {
         0
     });
+    let wt = Mat {
+        ptr: w.as_ptr(),
+        rs: 1,
+        cs: rows as isize,
+    };
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         let dyb = &dy[bi * sh.co * n..][..sh.co * n];
         for (o, row) in dyb.chunks_exact(n).enumerate() {
             db[o] += row.iter().sum::<f32>();
         }
-        let cols_ptr = if im2 {
-            im2col(sh, xb, &mut cols);
-            cols.as_ptr()
-        } else {
-            xb.as_ptr()
-        };
-        // dWᵀ [rows, Co] += cols_b [rows, N] · dY_bᵀ [N, Co]
-        unsafe {
-            mm(
-                rows,
-                sh.co,
-                n,
-                dwt.as_mut_ptr(),
-                sh.co as isize,
-                1,
-                true,
+        // dWᵀ [rows, Co] += cols_b [rows, N] · dY_bᵀ [N, Co], one column block (a slice of N) at a time.
+        for &(g0, g1) in &block_list {
+            let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
+            let lhs = if im2 {
+                im2col_block(sh, xb, (g0, g1), &mut cols[..rows * nb]);
                 Mat {
-                    ptr: cols_ptr,
+                    ptr: cols.as_ptr(),
+                    rs: nb as isize,
+                    cs: 1,
+                }
+            } else {
+                Mat {
+                    ptr: xb.as_ptr(),
                     rs: n as isize,
                     cs: 1,
-                },
-                Mat {
-                    ptr: dyb.as_ptr(),
-                    rs: 1,
-                    cs: n as isize,
-                },
-            );
+                }
+            };
+            unsafe {
+                mm(
+                    rows,
+                    sh.co,
+                    nb,
+                    dwt.as_mut_ptr(),
+                    sh.co as isize,
+                    1,
+                    true,
+                    lhs,
+                    Mat {
+                        ptr: dyb.as_ptr().add(c0),
+                        rs: 1,
+                        cs: n as isize,
+                    },
+                );
+            }
         }
         let Some(dx) = dx.as_mut() else {
             continue;
         };
         let dxb = &mut dx[bi * x_per_b..][..x_per_b];
-        if let Some((wf, dsh, dycols)) = flipped.as_mut() {
+        if let Some((wf, dsh, dblocks, dycols)) = flipped.as_mut() {
             // dx_b [Ci, N] = W̃ [Ci, Co·k·k] · im2col(dY_b) [Co·k·k, N]  (stride 1: N = F·H·W)
-            im2col(dsh, dyb, dycols);
-            let kk = sh.co * sh.k * sh.k;
+            let kk = dsh.rows();
+            for &(g0, g1) in dblocks.iter() {
+                let (c0, nb) = (g0 * dsh.wo(), (g1 - g0) * dsh.wo());
+                im2col_block(dsh, dyb, (g0, g1), &mut dycols[..kk * nb]);
+                unsafe {
+                    mm(
+                        sh.ci,
+                        nb,
+                        kk,
+                        dxb.as_mut_ptr().add(c0),
+                        n as isize,
+                        1,
+                        false,
+                        Mat {
+                            ptr: wf.as_ptr(),
+                            rs: kk as isize,
+                            cs: 1,
+                        },
+                        Mat {
+                            ptr: dycols.as_ptr(),
+                            rs: nb as isize,
+                            cs: 1,
+                        },
+                    );
+                }
+            }
+            continue;
+        }
+        // dcols [rows, cols] = Wᵀ [rows, Co] · dY_b [Co, cols], then col2im; pointwise: straight
+        // into dx_b.
+        for &(g0, g1) in &block_list {
+            let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
+            let (dst, dst_rs) = if im2 {
+                (dcols.as_mut_ptr(), nb)
+            } else {
+                (dxb.as_mut_ptr(), n)
+            };
             unsafe {
                 mm(
-                    sh.ci,
-                    n,
-                    kk,
-                    dxb.as_mut_ptr(),
-                    n as isize,
+                    rows,
+                    nb,
+                    sh.co,
+                    dst,
+                    dst_rs as isize,
                     1,
                     false,
+                    wt,
                     Mat {
-                        ptr: wf.as_ptr(),
-                        rs: kk as isize,
-                        cs: 1,
-                    },
-                    Mat {
-                        ptr: dycols.as_ptr(),
+                        ptr: dyb.as_ptr().add(c0),
                         rs: n as isize,
                         cs: 1,
                     },
                 );
             }
-            continue;
-        }
-        // dcols [rows, N] = Wᵀ [rows, Co] · dY_b [Co, N]; pointwise: straight into dx_b.
-        let dst = if im2 {
-            dcols.as_mut_ptr()
-        } else {
-            dxb.as_mut_ptr()
-        };
-        unsafe {
-            mm(
-                rows,
-                n,
-                sh.co,
-                dst,
-                n as isize,
-                1,
-                false,
-                Mat {
-                    ptr: w.as_ptr(),
-                    rs: 1,
-                    cs: rows as isize,
-                },
-                Mat {
-                    ptr: dyb.as_ptr(),
-                    rs: n as isize,
-                    cs: 1,
-                },
-            );
-        }
-        if im2 {
-            col2im(sh, &dcols, dxb);
+            if im2 {
+                col2im_block(sh, &dcols[..rows * nb], (g0, g1), dxb);
+            }
         }
     }
     // dW [Co, rows] = (dWᵀ)ᵀ
@@ -844,16 +986,66 @@ mod tests {
         },
     ];
 
+    /// Column blockings for the tests: one output row per block, two and three rows (blocks that
+    /// straddle frames where H is odd), a width that is not a multiple of a row (rounded down to whole
+    /// rows), and the default (one block at these sizes).
+    fn blockings(sh: &SpatialShape) -> [Blocking; 5] {
+        let rows = |n: usize| Blocking {
+            bytes: 0,
+            min_cols: n,
+            per_channel: 0,
+        };
+        [
+            rows(1),
+            rows(2 * sh.wo()),
+            rows(3 * sh.wo()),
+            rows(2 * sh.wo() + 1),
+            Blocking::DEFAULT,
+        ]
+    }
+
     #[test]
     fn spatial_forward_matches_the_direct_definition() {
         for (i, sh) in SHAPES.iter().enumerate() {
             let x = lcg(sh.x_len(), 1 + i as u64);
             let w = lcg(sh.co * sh.rows(), 7 + i as u64);
             let bias = lcg(sh.co, 9);
-            let got = spatial_forward(sh, &x, &w, &bias);
             let want = spatial_ref(sh, &x, &w, &bias);
-            assert!(max_diff(&got, &want) < 1e-5, "{sh:?}");
+            for bl in blockings(sh) {
+                let got = spatial_forward_with(sh, &x, &w, &bias, bl);
+                assert!(max_diff(&got, &want) < 1e-5, "{sh:?} {bl:?}");
+            }
         }
+    }
+
+    #[test]
+    fn blocks_cover_every_output_row_once() {
+        let sh = SHAPES[3];
+        let total = sh.f * sh.ho();
+        for bl in blockings(&sh) {
+            let b = blocks(&sh, sh.rows(), sh.co, bl);
+            assert_eq!(b.first().map(|r| r.0), Some(0), "{bl:?}");
+            assert_eq!(b.last().map(|r| r.1), Some(total), "{bl:?}");
+            assert!(b.windows(2).all(|w| w[0].1 == w[1].0 && w[0].0 < w[0].1));
+        }
+        // Each bound counts: bytes, min_cols, per_channel·m (here m = 4: 8 columns, one 7-wide row).
+        let by = |bytes, min_cols, per_channel| {
+            blocks(
+                &sh,
+                sh.rows(),
+                sh.co,
+                Blocking {
+                    bytes,
+                    min_cols,
+                    per_channel,
+                },
+            )
+            .len()
+        };
+        assert_eq!(by(0, 1, 0), total);
+        assert_eq!(by(4 * sh.rows() * 14, 1, 0), total / 2);
+        assert_eq!(by(0, 21, 0), total.div_ceil(3));
+        assert_eq!(by(0, 1, 4), total.div_ceil(2));
     }
 
     /// The backward pass is the adjoint: ⟨dy, J·v⟩ = ⟨Jᵀ·dy, v⟩ for the input and the weight,
@@ -867,6 +1059,13 @@ mod tests {
             let dy = lcg(sh.out_len(), 17 + i as u64);
             let (dx, dw, db) = spatial_backward(sh, &x, &w, &dy, true);
             let dx = dx.expect("dx requested");
+            // Every blocking gives the same gradients (up to the rounding of the block sums).
+            for bl in blockings(sh) {
+                let (dx2, dw2, db2) = spatial_backward_with(sh, &x, &w, &dy, true, bl);
+                assert!(max_diff(&dx, &dx2.expect("dx")) < 1e-5, "{sh:?} {bl:?} dx");
+                assert!(max_diff(&dw, &dw2) < 1e-5, "{sh:?} {bl:?} dw");
+                assert_eq!(db, db2);
+            }
             // Linear in x for fixed w (and in w for fixed x), so ⟨dy, conv(x, w)⟩ = ⟨dx, x⟩ = ⟨dw, w⟩.
             let y = spatial_forward(sh, &x, &w, &zero_b);
             let lhs = dot(&dy, &y);
