@@ -20,6 +20,7 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, FloatDType, Tensor, TensorData};
 
+use crate::kernels::adam::StepConsts;
 use crate::model::NamedTensor;
 use crate::model::load::KeyPath;
 
@@ -135,8 +136,17 @@ struct NormVisitor<'a> {
 impl ModuleVisitor for NormVisitor<'_> {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         if let Some(g) = self.grads.get::<D>(param.id) {
-            self.norms.push(g.square().sum().sqrt());
+            self.norms.push(norm(g));
         }
+    }
+}
+
+/// `[‖t‖₂]`: one pass in f64 on flex ([`crate::kernels::adam::l2_norm`]), tensor ops elsewhere.
+fn norm<const D: usize>(t: Tensor<D>) -> Tensor<1> {
+    if crate::kernels::is_supported(&t.device(), t.dtype()) {
+        crate::kernels::l2_norm(t)
+    } else {
+        t.square().sum().sqrt()
     }
 }
 
@@ -151,7 +161,7 @@ pub fn grad_norm<M: Module>(module: &M, grads: &GradientsParams) -> Result<f32, 
     if v.norms.is_empty() {
         return Ok(0.0);
     }
-    let total = Tensor::cat(v.norms, 0).square().sum().sqrt();
+    let total = norm(Tensor::cat(v.norms, 0));
     let data = total.into_data().convert::<f32>();
     let vals = data.try_to_vec::<f32>().map_err(|e| OptimError::Data {
         name: "grad_norm".into(),
@@ -181,17 +191,33 @@ pub fn clip_grad_norm<M: Module>(
     grads: &mut GradientsParams,
     max_norm: f64,
 ) -> Result<ClipReport, OptimError> {
-    let total_norm = grad_norm(module, grads)?;
-    if !total_norm.is_finite() {
-        return Err(OptimError::NonFiniteNorm(total_norm));
-    }
-    let clip_coef = ((max_norm as f32) / (total_norm + 1e-6f32)).min(1.0);
+    let ClipReport {
+        total_norm,
+        clip_coef,
+    } = clip_report(module, grads, max_norm)?;
     if clip_coef < 1.0 {
         module.visit(&mut ScaleVisitor {
             grads,
             coef: clip_coef,
         });
     }
+    Ok(ClipReport {
+        total_norm,
+        clip_coef,
+    })
+}
+
+/// The norm and the coefficient of [`clip_grad_norm`], without scaling anything.
+fn clip_report<M: Module>(
+    module: &M,
+    grads: &GradientsParams,
+    max_norm: f64,
+) -> Result<ClipReport, OptimError> {
+    let total_norm = grad_norm(module, grads)?;
+    if !total_norm.is_finite() {
+        return Err(OptimError::NonFiniteNorm(total_norm));
+    }
+    let clip_coef = ((max_norm as f32) / (total_norm + 1e-6f32)).min(1.0);
     Ok(ClipReport {
         total_norm,
         clip_coef,
@@ -277,6 +303,8 @@ pub struct Adam {
 struct AdamMapper<'a> {
     path: KeyPath,
     grads: &'a GradientsParams,
+    /// Applied to every gradient first (the clip coefficient).
+    grad_scale: f32,
     config: &'a AdamConfig,
     state: &'a mut BTreeMap<String, AdamParamState>,
 }
@@ -301,7 +329,8 @@ impl ModuleMapper for AdamMapper<'_> {
         let shape = p.dims();
         let device = p.device();
         let n: usize = shape.iter().product();
-        let g = grad.inner().to_device(&device).reshape([n]);
+        // The gradient keeps its layout for the flex step (which reads a transposed one in place).
+        let g = grad.inner().to_device(&device);
         let c = self.config;
         let st = self.state.entry(key).or_insert_with(|| AdamParamState {
             step: 0,
@@ -316,6 +345,7 @@ impl ModuleMapper for AdamMapper<'_> {
         let step_size = c.lr / bias_correction1;
         let bc2_sqrt = bias_correction2.sqrt();
         let consts = StepConsts {
+            grad_scale: self.grad_scale,
             lerp_w: (1.0 - c.beta1) as f32,
             beta2: c.beta2 as f32,
             one_minus_beta2: (1.0 - c.beta2) as f32,
@@ -324,12 +354,10 @@ impl ModuleMapper for AdamMapper<'_> {
             neg_step_size: -step_size as f32,
         };
         let flat = p.reshape([n]);
-        let host = crate::kernels::is_supported(&device, flat.dtype())
-            .then(|| host_step(&flat, &g, st, &consts))
-            .flatten();
-        let updated = match host {
-            Some(updated) => updated,
-            None => tensor_step(flat, g, st, &consts),
+        let updated = if crate::kernels::is_supported(&device, flat.dtype()) {
+            host_step(flat, g, st, &consts)
+        } else {
+            tensor_step(flat, g.reshape([n]), st, &consts)
         };
         let mut updated: Tensor<D> = updated.reshape(shape);
         if autodiff {
@@ -345,32 +373,6 @@ impl ModuleMapper for AdamMapper<'_> {
     }
 }
 
-/// The scalars of one Adam step, cast to f32 as torch casts Python doubles.
-struct StepConsts {
-    lerp_w: f32,
-    beta2: f32,
-    one_minus_beta2: f32,
-    bc2_sqrt: f32,
-    eps: f32,
-    neg_step_size: f32,
-}
-
-/// One element of the step, operation for operation as the tensor path (and torch) computes it:
-/// the fused lerp rounded once from f64, then f32 `addcmul`, `sqrt`, `div`, `add`, `addcdiv`.
-#[inline]
-fn step_one(p: f32, g: f32, m: f32, v: f32, c: &StepConsts) -> (f32, f32, f32) {
-    let diff = g - m;
-    let (coef, base) = if c.lerp_w.abs() < 0.5 {
-        (c.lerp_w, m)
-    } else {
-        (c.lerp_w - 1.0, g)
-    };
-    let m = (f64::from(base) + f64::from(diff) * f64::from(coef)) as f32;
-    let v = v * c.beta2 + (g * c.one_minus_beta2) * g;
-    let denom = v.sqrt() / c.bc2_sqrt + c.eps;
-    (p + (m * c.neg_step_size) / denom, m, v)
-}
-
 /// The step with burn tensor ops (any backend).
 fn tensor_step(
     flat: Tensor<1>,
@@ -378,6 +380,12 @@ fn tensor_step(
     st: &mut AdamParamState,
     c: &StepConsts,
 ) -> Tensor<1> {
+    // grad.mul_(clip_coef) (clip_grad_norm_), exact for 1.
+    let g = if c.grad_scale == 1.0 {
+        g
+    } else {
+        g.mul_scalar(c.grad_scale)
+    };
     // exp_avg.lerp_(grad, 1 - beta1): weight < 0.5 → self + weight·(end − self).
     st.exp_avg = torch_lerp(st.exp_avg.clone(), g.clone(), c.lerp_w);
     // exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2).
@@ -393,34 +401,21 @@ fn tensor_step(
     flat + st.exp_avg.clone().mul_scalar(c.neg_step_size) / denom
 }
 
-/// The whole step for one parameter in one pass over host memory (flex): the tensor path makes
-/// about ten passes, each with a temporary, over the 11M–200M-element tensors. Returns `None`
-/// (caller falls back) if a tensor cannot be read as f32.
-fn host_step(
-    flat: &Tensor<1>,
-    g: &Tensor<1>,
+/// The whole step for one parameter in one pass over host memory, the parameter and the moments
+/// updated in place (flex: [`crate::kernels::adam`]).
+fn host_step<const D: usize>(
+    flat: Tensor<1>,
+    g: Tensor<D>,
     st: &mut AdamParamState,
     c: &StepConsts,
-) -> Option<Tensor<1>> {
-    let read = |t: &Tensor<1>| t.clone().into_data().try_into_vec::<f32>().ok();
-    let (mut p, g_h, mut m, mut v) = (
-        read(flat)?,
-        read(g)?,
-        read(&st.exp_avg)?,
-        read(&st.exp_avg_sq)?,
-    );
-    if g_h.len() != p.len() || m.len() != p.len() || v.len() != p.len() {
-        return None;
-    }
-    for i in 0..p.len() {
-        (p[i], m[i], v[i]) = step_one(p[i], g_h[i], m[i], v[i], c);
-    }
+) -> Tensor<1> {
     let device = flat.device();
-    let n = p.len();
-    let tensor = |x: Vec<f32>| Tensor::<1>::from_data(TensorData::new(x, [n]), &device);
-    st.exp_avg = tensor(m);
-    st.exp_avg_sq = tensor(v);
-    Some(tensor(p))
+    let m = std::mem::replace(&mut st.exp_avg, Tensor::empty([0], &device));
+    let v = std::mem::replace(&mut st.exp_avg_sq, Tensor::empty([0], &device));
+    let (p, m, v) = crate::kernels::adam_step(flat, g, m, v, *c);
+    st.exp_avg = m;
+    st.exp_avg_sq = v;
+    p
 }
 
 /// Every float parameter of `module` by name with its shape (initialises nothing).
@@ -453,9 +448,16 @@ impl Adam {
     /// One `optimizer.step()` on `module` with `grads` (already clipped): every parameter with a
     /// gradient is updated; parameters without one are left alone, as in torch.
     pub fn step<M: Module>(&mut self, module: M, grads: &GradientsParams) -> M {
+        self.step_scaled(module, grads, 1.0)
+    }
+
+    /// [`Self::step`] with every gradient multiplied by `grad_scale` first, as
+    /// `clip_grad_norm_` scales them in place, but inside the step's one pass.
+    fn step_scaled<M: Module>(&mut self, module: M, grads: &GradientsParams, grad_scale: f32) -> M {
         let mut mapper = AdamMapper {
             path: KeyPath::default(),
             grads,
+            grad_scale,
             config: &self.config,
             state: &mut self.state,
         };
@@ -467,16 +469,16 @@ impl Adam {
     pub fn clip_and_step<M: Module>(
         &mut self,
         module: M,
-        mut grads: GradientsParams,
+        grads: GradientsParams,
     ) -> Result<(M, ClipReport), OptimError> {
         let report = match self.config.max_grad_norm {
-            Some(max) => clip_grad_norm(&module, &mut grads, max)?,
+            Some(max) => clip_report(&module, &grads, max)?,
             None => ClipReport {
                 total_norm: grad_norm(&module, &grads)?,
                 clip_coef: 1.0,
             },
         };
-        Ok((self.step(module, &grads), report))
+        Ok((self.step_scaled(module, &grads, report.clip_coef), report))
     }
 
     /// The state by parameter name, as host tensors (for checkpoints).
@@ -677,15 +679,16 @@ mod tests {
         assert_eq!(adam.state_names().count(), 0, "nothing replaced on error");
     }
 
-    /// The one-pass host step is bit-identical to the tensor-op step, over several steps and
-    /// both lerp branches.
+    /// The one-pass host step is bit-identical to the tensor-op step, over several steps, both
+    /// lerp branches, with and without a clip coefficient, and for a shared parameter (copied, the
+    /// other holder's values left alone).
     #[test]
     fn host_step_equals_tensor_step_bit_for_bit() {
         let device = Device::flex();
         device.seed(8);
         let n = 4099;
         let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
-        for lerp_w in [0.1f32, 0.7] {
+        for (lerp_w, grad_scale) in [(0.1f32, 1.0f32), (0.7, 1.0), (0.1, 0.37)] {
             let mut p = Tensor::<1>::random([n], normal, &device);
             let mut a = AdamParamState {
                 step: 0,
@@ -698,6 +701,7 @@ mod tests {
             for step in 1..=3 {
                 let g = Tensor::<1>::random([n], normal, &device).mul_scalar(0.01 * step as f32);
                 let c = StepConsts {
+                    grad_scale,
                     lerp_w,
                     beta2: 0.99,
                     one_minus_beta2: (1.0f64 - 0.99) as f32,
@@ -705,13 +709,66 @@ mod tests {
                     eps: 1e-8,
                     neg_step_size: (-1e-4 / (1.0 - 0.9f64.powi(step))) as f32,
                 };
-                p = host_step(&p, &g, &mut a, &c).expect("flex f32");
+                let before = p.to_data();
+                let kept = p.clone();
+                p = host_step(p, g.clone(), &mut a, &c);
+                assert_eq!(kept.to_data(), before, "a shared parameter is not written");
                 q = tensor_step(q, g, &mut b, &c);
                 assert_eq!(p.to_data(), q.to_data(), "params, step {step}");
                 assert_eq!(a.exp_avg.to_data(), b.exp_avg.to_data(), "exp_avg");
                 assert_eq!(a.exp_avg_sq.to_data(), b.exp_avg_sq.to_data(), "exp_avg_sq");
             }
         }
+    }
+
+    /// A transposed gradient (as matmul's backward leaves a Linear weight's; the flex step reads it
+    /// in place) gives the same step as its contiguous copy.
+    #[test]
+    fn host_step_with_a_transposed_gradient_equals_the_tensor_step() {
+        let device = Device::flex();
+        device.seed(5);
+        let (a, b) = (45, 33);
+        let normal = burn::tensor::Distribution::Normal(0.0, 1.0);
+        let p = Tensor::<1>::random([a * b], normal, &device);
+        let g = Tensor::<2>::random([b, a], normal, &device).transpose(); // [a, b], strides [1, a]
+        let fresh = || AdamParamState {
+            step: 0,
+            exp_avg: Tensor::zeros([a * b], &device),
+            exp_avg_sq: Tensor::zeros([a * b], &device),
+            shape: vec![a, b],
+        };
+        let (mut s1, mut s2) = (fresh(), fresh());
+        let c = StepConsts {
+            grad_scale: 0.5,
+            lerp_w: 0.1,
+            beta2: 0.99,
+            one_minus_beta2: (1.0f64 - 0.99) as f32,
+            bc2_sqrt: (1.0 - 0.99f64).sqrt() as f32,
+            eps: 1e-8,
+            neg_step_size: -1e-3,
+        };
+        let host = host_step(p.clone(), g.clone(), &mut s1, &c);
+        let ops = tensor_step(p, g.reshape([a * b]), &mut s2, &c);
+        assert_eq!(host.to_data(), ops.to_data());
+        assert_eq!(s1.exp_avg.to_data(), s2.exp_avg.to_data());
+        assert_eq!(s1.exp_avg_sq.to_data(), s2.exp_avg_sq.to_data());
+    }
+
+    /// The f64 norm on flex and the tensor-op norm agree to f32 rounding.
+    #[test]
+    fn host_norm_matches_tensor_ops() {
+        let device = Device::flex();
+        device.seed(3);
+        let t = Tensor::<2>::random(
+            [37, 53],
+            burn::tensor::Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        let host = norm(t.clone()).into_scalar::<f32>();
+        let ops = t.clone().square().sum().sqrt().into_scalar::<f32>();
+        assert!((host - ops).abs() <= 2e-6 * ops, "{host} vs {ops}");
+        // A transposed (non-contiguous) view gives the same norm.
+        assert_eq!(norm(t.transpose()).into_scalar::<f32>(), host);
     }
 
     /// The fused lerp equals an f64 multiply-add rounded once, on both branches.

@@ -9,10 +9,11 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{AutodiffBackend, Backend, Flex, TensorMetadata};
-use burn::tensor::TensorData;
+use burn::tensor::{DType, TensorData};
 
 use super::FactorizedConvOps;
 use super::act;
+use super::adam;
 use super::cpu::{self, SpatialShape, TemporalShape};
 
 fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
@@ -148,6 +149,103 @@ impl FactorizedConvOps for Flex {
         let (x, g) = (contiguous_f32(&x, "x"), contiguous_f32(&grad, "grad"));
         tensor(act::silu_backward(slice(&x), slice(&g)), x.shape().to_vec())
     }
+
+    fn adam_step(
+        param: FlexTensor,
+        grad: FlexTensor,
+        exp_avg: FlexTensor,
+        exp_avg_sq: FlexTensor,
+        consts: adam::StepConsts,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let n = grad.shape().num_elements();
+        let [mut p, mut m, mut v] = [
+            (param, "param"),
+            (exp_avg, "exp_avg"),
+            (exp_avg_sq, "exp_avg_sq"),
+        ]
+        .map(|(t, what)| {
+            assert_eq!(t.shape().num_elements(), n, "adam step: {what} length");
+            exclusive_f32(t, what)
+        });
+        let (ps, ms, vs) = (
+            p.storage_mut::<f32>(),
+            m.storage_mut::<f32>(),
+            v.storage_mut::<f32>(),
+        );
+        // Linear and 1x1-conv weight gradients come out of matmul's backward transposed: read them
+        // in place rather than copying them into order first.
+        if let Some((gt, a, b)) = transposed_2d(&grad) {
+            adam::step_transposed(ps, gt, ms, vs, (a, b), &consts);
+        } else {
+            let g = contiguous_f32(&grad, "grad");
+            adam::step(ps, slice(&g), ms, vs, &consts);
+        }
+        (p, m, v)
+    }
+
+    fn l2_norm(x: FlexTensor) -> FlexTensor {
+        // A norm does not depend on the order: a permuted view is read as stored.
+        let norm = match dense_storage(&x) {
+            Some(data) => adam::l2_norm(data),
+            None => adam::l2_norm(slice(&contiguous_f32(&x, "x"))),
+        };
+        tensor(vec![norm], vec![1])
+    }
+}
+
+/// The dimensions of `t` longer than one, as `(size, stride)`, if `t` is f32 at offset 0 with
+/// storage of exactly its elements.
+fn exact_dims(t: &FlexTensor) -> Option<Vec<(usize, isize)>> {
+    let n = t.shape().num_elements();
+    if t.layout().start_offset() != 0 || t.bytes().len() != n * 4 || t.dtype() != DType::F32 {
+        return None;
+    }
+    Some(
+        t.shape()
+            .iter()
+            .zip(t.layout().strides())
+            .filter(|(size, _)| **size > 1)
+            .map(|(size, stride)| (*size, *stride))
+            .collect(),
+    )
+}
+
+/// The storage of `t` when its elements are exactly the storage in some order (a permutation of
+/// a contiguous tensor, e.g. a transposed one).
+fn dense_storage(t: &FlexTensor) -> Option<&[f32]> {
+    let mut dims = exact_dims(t)?;
+    dims.sort_by_key(|&(_, stride)| stride);
+    let mut expect = 1isize;
+    for (size, stride) in dims {
+        if stride != expect {
+            return None;
+        }
+        expect *= size as isize;
+    }
+    Some(t.storage::<f32>())
+}
+
+/// `t` as a transposed matrix: logical `[a, b]` (dimensions of one dropped) stored as `[b, a]`
+/// row-major. Returns the storage, `a` and `b`.
+fn transposed_2d(t: &FlexTensor) -> Option<(&[f32], usize, usize)> {
+    match exact_dims(t)?[..] {
+        [(a, 1), (b, sb)] if sb == a as isize => Some((t.storage::<f32>(), a, b)),
+        _ => None,
+    }
+}
+
+/// `t` as a contiguous f32 tensor whose storage is exactly its elements, so that `storage_mut`
+/// updates it in place (or copies it once, if it is shared).
+fn exclusive_f32(t: FlexTensor, what: &str) -> FlexTensor {
+    let exact = t.is_contiguous()
+        && t.layout().start_offset() == 0
+        && t.bytes().len() == t.shape().num_elements() * 4;
+    if exact && t.as_slice::<f32>().is_some() {
+        t
+    } else {
+        let c = contiguous_f32(&t, what);
+        tensor(slice(&c).to_vec(), c.shape().to_vec())
+    }
 }
 
 /// Which of the op's gradients the backward step computes, and how.
@@ -238,6 +336,26 @@ impl<B: Backend + FactorizedConvOps> Backward<B, 1> for SiluBackward {
 }
 
 impl<B: Backend + FactorizedConvOps, C: CheckpointStrategy> FactorizedConvOps for Autodiff<B, C> {
+    fn adam_step(
+        param: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        exp_avg: FloatTensor<Self>,
+        exp_avg_sq: FloatTensor<Self>,
+        consts: adam::StepConsts,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::adam_step(
+            param.into_primitive(),
+            grad.into_primitive(),
+            exp_avg.into_primitive(),
+            exp_avg_sq.into_primitive(),
+            consts,
+        ))
+    }
+
+    fn l2_norm(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        Autodiff::<B, C>::from_inner(B::l2_norm(x.into_primitive()))
+    }
+
     fn silu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let nodes = [x.node()];
         let x = x.into_primitive();

@@ -1,4 +1,4 @@
-//! Fused CPU kernels for AVDC's factorized conv (and SiLU), as a burn backend extension.
+//! Fused CPU kernels for AVDC's factorized conv, SiLU and the Adam step, as a burn backend extension.
 //!
 //! Why: on the flex CPU backend the factorized conv written with burn's generic ops (a
 //! `(1,k,k)` conv3d, then a matmul and shifted sums over frames) spent more time in layout copies
@@ -12,6 +12,7 @@
 //! path, which is backend-agnostic.
 
 pub mod act;
+pub mod adam;
 mod backends;
 pub mod cpu;
 
@@ -61,6 +62,20 @@ pub trait FactorizedConvOps: Backend {
 
     /// Gradient of [`FactorizedConvOps::silu`] at `x` for the output gradient `grad`.
     fn silu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// One Adam step ([`adam::step`]) on flat tensors of one length (`grad`: any shape of that
+    /// many elements): `(param, exp_avg, exp_avg_sq)` after the step. Updates in place where a
+    /// tensor is not shared.
+    fn adam_step(
+        param: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        exp_avg: FloatTensor<Self>,
+        exp_avg_sq: FloatTensor<Self>,
+        consts: adam::StepConsts,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// `[‖x‖₂]` ([`adam::l2_norm`]), any shape.
+    fn l2_norm(x: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
 /// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
@@ -92,6 +107,37 @@ pub fn spatial_conv(x: Tensor<5>, weight: Tensor<4>, bias: Tensor<1>, stride: us
 /// SiLU `x·σ(x)` with a vectorised exp ([`act`]). Only where [`is_supported`].
 pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::silu(
+        x.into_dispatch(),
+    ))
+}
+
+/// [`FactorizedConvOps::adam_step`] on flat `[n]` tensors and a gradient of any shape with `n`
+/// elements (in its own layout: a transposed one is read in place): `(param, exp_avg, exp_avg_sq)`.
+/// Only where [`is_supported`]; inputs must be untracked (no autodiff graph).
+pub fn adam_step<const D: usize>(
+    param: Tensor<1>,
+    grad: Tensor<D>,
+    exp_avg: Tensor<1>,
+    exp_avg_sq: Tensor<1>,
+    consts: adam::StepConsts,
+) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+    let (p, m, v) = <burn::backend::Dispatch as FactorizedConvOps>::adam_step(
+        param.into_dispatch(),
+        grad.into_dispatch(),
+        exp_avg.into_dispatch(),
+        exp_avg_sq.into_dispatch(),
+        consts,
+    );
+    (
+        Tensor::from_dispatch(p),
+        Tensor::from_dispatch(m),
+        Tensor::from_dispatch(v),
+    )
+}
+
+/// `‖x‖₂` of any tensor in f64, rounded once ([`adam::l2_norm`]). Only where [`is_supported`].
+pub fn l2_norm<const D: usize>(x: Tensor<D>) -> Tensor<1> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::l2_norm(
         x.into_dispatch(),
     ))
 }
