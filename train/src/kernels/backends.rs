@@ -15,6 +15,7 @@ use super::FactorizedConvOps;
 use super::act;
 use super::adam;
 use super::cpu::{self, SpatialShape, TemporalShape};
+use super::norm::{self, NormShape};
 
 fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
     let t = t.to_contiguous();
@@ -183,6 +184,60 @@ impl FactorizedConvOps for Flex {
         (p, m, v)
     }
 
+    fn group_norm(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        groups: usize,
+        eps: f64,
+    ) -> FlexTensor {
+        Self::group_norm_with_stats(x, weight, bias, groups, eps).0
+    }
+
+    fn group_norm_with_stats(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        groups: usize,
+        eps: f64,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (x, w, b) = contiguous3([(&x, "x"), (&weight, "weight"), (&bias, "bias")]);
+        let sh = norm_shape(&x, groups);
+        let (y, mean, rstd) = norm::forward(&sh, slice(&x), slice(&w), slice(&b), eps);
+        let stats = vec![sh.n * groups];
+        (
+            tensor(y, x.shape().to_vec()),
+            tensor(mean, stats.clone()),
+            tensor(rstd, stats),
+        )
+    }
+
+    fn group_norm_backward(
+        x: FlexTensor,
+        weight: FlexTensor,
+        mean: FlexTensor,
+        rstd: FlexTensor,
+        grad: FlexTensor,
+        groups: usize,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (x, w, g) = contiguous3([(&x, "x"), (&weight, "weight"), (&grad, "grad")]);
+        let (mean, rstd) = (contiguous_f32(&mean, "mean"), contiguous_f32(&rstd, "rstd"));
+        let sh = norm_shape(&x, groups);
+        let (dx, dw, db) = norm::backward(
+            &sh,
+            slice(&x),
+            slice(&w),
+            slice(&mean),
+            slice(&rstd),
+            slice(&g),
+        );
+        (
+            tensor(dx, x.shape().to_vec()),
+            tensor(dw, vec![sh.c]),
+            tensor(db, vec![sh.c]),
+        )
+    }
+
     fn l2_norm(x: FlexTensor) -> FlexTensor {
         // A norm does not depend on the order: a permuted view is read as stored.
         let norm = match dense_storage(&x) {
@@ -190,6 +245,17 @@ impl FactorizedConvOps for Flex {
             None => adam::l2_norm(slice(&contiguous_f32(&x, "x"))),
         };
         tensor(vec![norm], vec![1])
+    }
+}
+
+fn norm_shape(x: &FlexTensor, groups: usize) -> NormShape {
+    let dims = x.shape();
+    assert!(dims.num_dims() >= 2, "group norm: x [N, C, ...]");
+    NormShape {
+        n: dims[0],
+        c: dims[1],
+        s: dims.iter().skip(2).product(),
+        groups,
     }
 }
 
@@ -335,7 +401,98 @@ impl<B: Backend + FactorizedConvOps> Backward<B, 1> for SiluBackward {
     }
 }
 
+#[derive(Debug)]
+struct GroupNormBackward;
+
+impl<B: Backend + FactorizedConvOps> Backward<B, 3> for GroupNormBackward {
+    /// `(x, weight, mean, rstd, groups)`.
+    type State = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        usize,
+    );
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x, w, mean, rstd, groups) = ops.state;
+        let (dx, dw, db) = B::group_norm_backward(x, w, mean, rstd, grad, groups);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_w {
+            grads.register::<B>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            grads.register::<B>(node.id, db);
+        }
+    }
+}
+
 impl<B: Backend + FactorizedConvOps, C: CheckpointStrategy> FactorizedConvOps for Autodiff<B, C> {
+    fn group_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        groups: usize,
+        eps: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), weight.node(), bias.node()];
+        let (x, w, b) = (
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+        );
+        match GroupNormBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (y, mean, rstd) =
+                    B::group_norm_with_stats(x.clone(), w.clone(), b, groups, eps);
+                prep.finish((x, w, mean, rstd, groups), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::group_norm(x, w, b, groups, eps)),
+        }
+    }
+
+    fn group_norm_with_stats(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        groups: usize,
+        eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::group_norm_with_stats(
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+            groups,
+            eps,
+        ))
+    }
+
+    fn group_norm_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        rstd: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        groups: usize,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::group_norm_backward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            mean.into_primitive(),
+            rstd.into_primitive(),
+            grad.into_primitive(),
+            groups,
+        ))
+    }
+
     fn adam_step(
         param: FloatTensor<Self>,
         grad: FloatTensor<Self>,

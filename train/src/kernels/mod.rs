@@ -1,4 +1,5 @@
-//! Fused CPU kernels for AVDC's factorized conv, SiLU and the Adam step, as a burn backend extension.
+//! Fused CPU kernels for AVDC's factorized conv, GroupNorm, SiLU and the Adam step, as a burn
+//! backend extension.
 //!
 //! Why: on the flex CPU backend the factorized conv written with burn's generic ops (a
 //! `(1,k,k)` conv3d, then a matmul and shifted sums over frames) spent more time in layout copies
@@ -15,6 +16,7 @@ pub mod act;
 pub mod adam;
 mod backends;
 pub mod cpu;
+pub mod norm;
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, DispatchDevice, backend_extension};
@@ -76,6 +78,34 @@ pub trait FactorizedConvOps: Backend {
 
     /// `[‖x‖₂]` ([`adam::l2_norm`]), any shape.
     fn l2_norm(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// GroupNorm ([`norm::forward`]) of `x [N, C, ...]` with `weight`, `bias [C]`.
+    fn group_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        groups: usize,
+        eps: f64,
+    ) -> FloatTensor<Self>;
+
+    /// [`FactorizedConvOps::group_norm`] and its statistics: `(y, mean, rstd)`, `[N·groups]` each.
+    fn group_norm_with_stats(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        groups: usize,
+        eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients `(dx, dweight, dbias)` of [`FactorizedConvOps::group_norm`] ([`norm::backward`]).
+    fn group_norm_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        rstd: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+        groups: usize,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
 /// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
@@ -142,6 +172,25 @@ pub fn l2_norm<const D: usize>(x: Tensor<D>) -> Tensor<1> {
     ))
 }
 
+/// GroupNorm of `x [N, C, ...]` in `groups` groups (biased variance, `eps`), then `weight` and
+/// `bias [C]` per channel, with a backward pass that keeps only `x` and two numbers per group.
+/// Only where [`is_supported`].
+pub fn group_norm<const D: usize>(
+    x: Tensor<D>,
+    weight: Tensor<1>,
+    bias: Tensor<1>,
+    groups: usize,
+    eps: f64,
+) -> Tensor<D> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::group_norm(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+        groups,
+        eps,
+    ))
+}
+
 /// Per-pixel conv over frames, zero padding kt/2: `x [B, C, F, H, W]` → same shape.
 /// Only where [`is_supported`].
 pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor<5> {
@@ -158,6 +207,69 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
+
+    /// The fused GroupNorm through autodiff equals the tensor-op GroupNorm in value and in the
+    /// gradients of input, weight and bias, on a ResBlock-like 5-D and an attention-like 3-D input.
+    #[test]
+    fn group_norm_kernel_matches_the_tensor_ops_with_gradients() {
+        use crate::model::init::ParamInit;
+        use crate::model::layers::GroupNorm;
+        let device = Device::flex().autodiff();
+        device.seed(4);
+        let init = ParamInit::new(&device, 4);
+        let mut gn = GroupNorm::new(&init, "gn", 64);
+        // Non-trivial affine parameters.
+        gn.weight = burn::module::Param::from_tensor(Tensor::random(
+            [64],
+            Distribution::Normal(1.0, 0.5),
+            &device,
+        ));
+        gn.bias = burn::module::Param::from_tensor(Tensor::random(
+            [64],
+            Distribution::Normal(0.0, 0.5),
+            &device,
+        ));
+        fn check<const D: usize>(gn: &GroupNorm, x: Tensor<D>, w: Tensor<D>) {
+            let x = x.require_grad();
+            let ours = gn.forward(x.clone());
+            let theirs = gn.forward_generic(x.clone());
+            let d = (ours.clone() - theirs.clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(d < 2e-5, "forward {d}");
+            let g1 = (ours * w.clone()).sum().backward();
+            let g2 = (theirs * w).sum().backward();
+            let flat = |t: Option<Tensor<1>>| t.expect("grad");
+            let pairs = [
+                (
+                    flat(x.grad(&g1).map(|t| t.reshape([-1]))),
+                    flat(x.grad(&g2).map(|t| t.reshape([-1]))),
+                ),
+                (
+                    flat(gn.weight.val().grad(&g1)),
+                    flat(gn.weight.val().grad(&g2)),
+                ),
+                (flat(gn.bias.val().grad(&g1)), flat(gn.bias.val().grad(&g2))),
+            ];
+            for (i, (a, b)) in pairs.into_iter().enumerate() {
+                let scale = b.clone().abs().max().into_scalar::<f32>().max(1.0);
+                let d = (a - b).abs().max().into_scalar::<f32>();
+                assert!(d < 1e-4 * scale, "gradient {i}: {d} (scale {scale})");
+            }
+        }
+        let n = Distribution::Normal(0.3, 2.0);
+        check(
+            &gn,
+            Tensor::<5>::random([2, 64, 3, 4, 5], n, &device),
+            Tensor::<5>::random([2, 64, 3, 4, 5], n, &device),
+        );
+        check(
+            &gn,
+            Tensor::<3>::random([3, 64, 7], n, &device),
+            Tensor::<3>::random([3, 64, 7], n, &device),
+        );
+    }
 
     /// The kernel SiLU through autodiff equals burn's `silu` in value and gradient.
     #[test]

@@ -102,7 +102,23 @@ impl GroupNorm {
     }
 
     /// `[N, C, ...]` → same shape; biased variance, as `torch.nn.functional.group_norm`.
+    /// On flex the fused kernel of [`crate::kernels::norm`] (same arithmetic as torch's CPU kernel,
+    /// and a backward pass that keeps no full-size intermediate); burn tensor ops elsewhere.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        if crate::kernels::is_supported(&x.device(), x.dtype()) {
+            return crate::kernels::group_norm(
+                x,
+                self.weight.val(),
+                self.bias.val(),
+                self.groups,
+                self.eps,
+            );
+        }
+        self.forward_generic(x)
+    }
+
+    /// The tensor-op form (any backend).
+    pub fn forward_generic<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
         let dims = x.dims();
         let (n, c) = (dims[0], dims[1]);
         let per_group = dims.iter().product::<usize>() / (n * self.groups);
