@@ -3,9 +3,10 @@
 //! Why not burn-flex's `conv3d`: AVDC's conv is a per-frame k×k conv then a per-pixel temporal conv
 //! (see `model/conv.rs`). Expressed through burn's generic ops, each of them pays layout copies
 //! (permutes, padding, strided packing) on every call and again in the backward pass; measured on
-//! the tiny preset those copies cost more than the arithmetic. Here each stage is one im2col (or
-//! none) plus large gemm calls on contiguous `[B, C, F, H, W]` memory, and the backward pass is the
-//! exact adjoint of the same index map.
+//! the tiny preset those copies cost more than the arithmetic. Here each stage is an im2col (or
+//! none), built one cache-sized column block at a time ([`Blocking`]), plus large gemm calls on
+//! contiguous `[B, C, F, H, W]` memory, and the backward pass is the exact adjoint of the same index
+//! map.
 //!
 //! Layouts (all contiguous, row-major):
 //! - spatial: `x [B, Ci, F, H, W]`, `w [Co, Ci, k, k]`, `bias [Co]` → `[B, Co, F, Ho, Wo]` with
