@@ -120,6 +120,18 @@ pub fn l2_norm(x: &[f32]) -> f32 {
 mod tests {
     use super::*;
 
+    fn consts(grad_scale: f32) -> StepConsts {
+        StepConsts {
+            grad_scale,
+            lerp_w: 0.1,
+            beta2: 0.99,
+            one_minus_beta2: 0.01,
+            bc2_sqrt: 0.1,
+            eps: 1e-8,
+            neg_step_size: -1e-3,
+        }
+    }
+
     #[test]
     fn l2_norm_is_the_f64_norm_rounded_once() {
         let x: Vec<f32> = (0..1003)
@@ -133,15 +145,7 @@ mod tests {
 
     #[test]
     fn transposed_step_equals_the_step_on_the_transposed_copy() {
-        let c = StepConsts {
-            grad_scale: 1.0,
-            lerp_w: 0.1,
-            beta2: 0.99,
-            one_minus_beta2: 0.01,
-            bc2_sqrt: 0.1,
-            eps: 1e-8,
-            neg_step_size: -1e-3,
-        };
+        let c = consts(1.0);
         // Sizes across a tile boundary (33 = 32 + 1) and below one tile.
         for (a, b) in [(33usize, 70usize), (5, 3), (1, 40)] {
             let gt: Vec<f32> = (0..a * b).map(|k| (k as f32 * 0.37).sin()).collect();
@@ -157,8 +161,7 @@ mod tests {
                     .collect::<Vec<f32>>()
             };
             let (mut p1, mut m1, mut v1) = (init(0.1), init(0.2), init(0.3));
-            let v1: Vec<f32> = v1.iter_mut().map(|x| x.abs()).collect();
-            let mut v1 = v1;
+            v1.iter_mut().for_each(|x| *x = x.abs());
             let (mut p2, mut m2, mut v2) = (p1.clone(), m1.clone(), v1.clone());
             step(&mut p1, &g, &mut m1, &mut v1, &c);
             step_transposed(&mut p2, &gt, &mut m2, &mut v2, (a, b), &c);
@@ -168,15 +171,7 @@ mod tests {
 
     #[test]
     fn grad_scale_multiplies_the_gradient_first() {
-        let mut c = StepConsts {
-            grad_scale: 0.25,
-            lerp_w: 0.1,
-            beta2: 0.99,
-            one_minus_beta2: 0.01,
-            bc2_sqrt: 0.1,
-            eps: 1e-8,
-            neg_step_size: -1e-3,
-        };
+        let mut c = consts(0.25);
         let scaled = step_one(0.5, 2.0, 0.1, 0.2, &c);
         c.grad_scale = 1.0;
         assert_eq!(scaled, step_one(0.5, 0.5, 0.1, 0.2, &c));

@@ -197,15 +197,11 @@ pub fn backward(
 mod tests {
     use super::*;
 
+    /// Test values in `[-1.5, 2.5)` (not centred, so the means are not zero).
     fn lcg(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 1.5
-            })
+        crate::kernels::test_values(n, seed)
+            .into_iter()
+            .map(|v| v * 4.0 + 0.5)
             .collect()
     }
 
