@@ -565,8 +565,16 @@ pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
         }
     };
     let mut arm_sets = Vec::new();
+    let arm_names: Vec<&str> = ablation.arms().iter().map(|(name, _)| *name).collect();
     for s in &a.arm_sets {
         match s.split_once(':') {
+            Some((arm, _)) if !arm_names.contains(&arm) => {
+                eprintln!(
+                    "avdc-ablate: --arm-set {s:?} names no arm of this ablation (its arms: {})",
+                    arm_names.join(", ")
+                );
+                return exit::USAGE;
+            }
             Some((arm, set)) => arm_sets.push((arm.to_string(), set.to_string())),
             None => {
                 eprintln!("avdc-ablate: --arm-set {s:?} must be ARM:KEY=VALUE");

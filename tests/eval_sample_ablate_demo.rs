@@ -155,6 +155,16 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
         a.extend(args(extra));
         run("avdc-ablate", &a)
     };
+    // An --arm-set for an arm the ablation does not have is a usage error, before anything is written.
+    let typo = tmp.path().join("typo");
+    let t = expect_code(
+        &ablate(&typo, &["--arm-set", "cat_x:train.lr=0.001"]),
+        2,
+        "unknown arm",
+    );
+    assert!(t.contains("cat_x") && t.contains("cat_c, cat_t"), "{t}");
+    assert!(!typo.exists(), "nothing is created for a usage error");
+
     let out = tmp.path().join("abl");
     let t = expect_code(&ablate(&out, &[]), 0, "ablate");
     assert!(t.contains("finished"), "{t}");

@@ -112,6 +112,18 @@ fn metaworld_avdc_is_pixel_exact_and_counted() {
         stats["cameras"],
         serde_json::json!({"corner": 22, "corner2": 22, "corner3": 22})
     );
+    // An unknown loader preset for `avdc-data bench` is a usage error (exit 2) naming the flag and the choices.
+    let bad = run(
+        DATA,
+        &[&"bench", &"--dataset", &out, &"--preset", &"bridg"],
+        &[],
+    );
+    assert_eq!(bad.code, 2, "{}", bad.stderr);
+    assert!(
+        bad.stderr.contains("--preset") && bad.stderr.contains("metaworld, bridge"),
+        "{}",
+        bad.stderr
+    );
     // stats.json written by ingest agrees with `avdc-data stats` (polars).
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("stats.json")).unwrap()).unwrap();

@@ -34,15 +34,24 @@ type AnyResult<T> = anyhow::Result<T>;
 /// `(id, task, encoded frames)` of one source video.
 type SourceVideo = (String, String, Vec<Vec<u8>>);
 
+/// The loader settings `avdc-data bench --dataset` measures with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LoaderPreset {
+    /// Meta-World's (batch 16).
+    Metaworld,
+    /// Bridge's (batch 32).
+    Bridge,
+}
+
 /// Arguments of `avdc-data bench`.
 #[derive(Debug, clap::Args)]
 pub struct BenchArgs {
     /// Benchmark this dataset instead of shards built from the shared sample data.
     #[arg(long)]
     pub dataset: Option<PathBuf>,
-    /// Loader preset for `--dataset`: metaworld or bridge.
-    #[arg(long, default_value = "metaworld")]
-    pub preset: String,
+    /// Loader preset for `--dataset`.
+    #[arg(long, value_enum, default_value_t = LoaderPreset::Metaworld)]
+    pub preset: LoaderPreset,
     /// K times more batches per measurement.
     #[arg(long, default_value_t = 1)]
     pub scale: usize,
@@ -253,10 +262,9 @@ pub fn run(args: &BenchArgs) -> AnyResult<i32> {
         let ds = Arc::new(
             Dataset::open(dir).with_context(|| format!("open dataset {}", dir.display()))?,
         );
-        let cfg = match args.preset.as_str() {
-            "bridge" => bridge,
-            "metaworld" => mw,
-            other => return Err(anyhow!("--preset {other}: expected metaworld or bridge")),
+        let cfg = match args.preset {
+            LoaderPreset::Bridge => bridge,
+            LoaderPreset::Metaworld => mw,
         };
         bench_set(
             only,
