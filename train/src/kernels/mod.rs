@@ -7,10 +7,13 @@
 //! PyTorch's on one thread. [`spatial_conv`] and [`temporal_conv`] run the same maths as
 //! im2col + gemm on contiguous memory ([`cpu`]) with a hand-written backward pass (the adjoint of
 //! the same index map), registered with burn's autodiff so gradients flow as for any burn op.
+//! GroupNorm ([`norm`]: seven tensor-op passes and two kept intermediates per norm) and the
+//! optimizer step ([`adam`]: about ten passes and four copies per parameter) are fused for the
+//! same reason; the trait keeps its first name.
 //!
 //! Only the flex CPU backend (and autodiff over it) implements the extension; on every other
-//! device (Vulkan, wgpu, CUDA) [`is_supported`] is false and `model::conv` keeps the generic
-//! path, which is backend-agnostic.
+//! device (Vulkan, wgpu, CUDA) [`is_supported`] is false and the callers (`model::conv`,
+//! `model::layers`, `optim`) keep the generic path, which is backend-agnostic.
 
 pub mod act;
 pub mod adam;
