@@ -221,9 +221,9 @@ fn valid_range(n_out: usize, n_in: usize, s: usize, d: usize, p: usize) -> (usiz
     (lo.min(hi), hi)
 }
 
-/// How a conv's im2col matrix is split into column blocks (see [`blocks`]).
+/// How a conv's im2col matrix is split into column blocks of whole output rows.
 ///
-/// Why blocks: the matrix of a whole batch item (9·Ci·F·H·W floats; 99 MB for one of the bridge preset's
+/// Why blocks: the matrix of a whole batch item (9·Ci·F·H·W floats; 106 MB for one of the bridge preset's
 /// 160-channel convs) went out to memory and came back for gemm. Built and multiplied one block at a time it
 /// is still in cache when gemm reads it: the tiny preset's 32-channel convs ran 2.5–3× faster (forward
 /// 13.2 → 5.3 ms, backward 20.9 → 10.5 ms) and the bridge preset's 160-channel ones 1.2–1.7×
@@ -234,7 +234,8 @@ pub struct Blocking {
     pub bytes: usize,
     /// Fewest columns per block: a gemm over few columns runs below its speed.
     pub min_cols: usize,
-    /// At least this many columns per output channel of the gemm (see [`blocks`]).
+    /// At least this many columns per output channel of the gemm: every block repacks the weights
+    /// and, in the weight gradient, reads and writes all of `dWᵀ`.
     pub per_channel: usize,
 }
 

@@ -9,7 +9,7 @@
 //!
 //! Reading order: [`config`] (presets) → [`init`] → [`layers`] → [`conv`] (factorized conv) →
 //! [`resblock`] → [`attention`] → [`perceiver`] → [`unet`] → [`wrapper`] (the video-in/video-out
-//! network the diffusion calls) → [`load`] / [`describe`].
+//! network the diffusion calls) → [`load`] / [`describe`](mod@describe).
 
 pub mod attention;
 pub mod config;
