@@ -11,6 +11,9 @@ use avdc_ingest::pipeline::{
 use avdc_ingest::source::{SourceReader, Unit};
 use image::RgbImage;
 
+mod bridge_common;
+use bridge_common::copy_tree;
+
 fn shared_data(name: &str) -> PathBuf {
     let base = std::env::var_os("AVDC_SHARED_DATA")
         .map(PathBuf::from)
@@ -331,19 +334,6 @@ fn shard_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
         .collect();
     v.sort();
     v
-}
-
-fn copy_tree(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let dest = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_tree(&e.path(), &dest);
-        } else {
-            std::fs::copy(e.path(), dest).unwrap();
-        }
-    }
 }
 
 /// With several jobs the pool thread that parks the next unit writes it (`pipeline/work.rs`); an error while

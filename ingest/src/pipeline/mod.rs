@@ -571,13 +571,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             }
             Ok(())
         });
-        let failed = work
-            .reorder
-            .failed
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .take();
-        let written = *work.reorder.taken.lock().unwrap_or_else(|p| p.into_inner());
+        let failed = work::lock(&work.reorder.failed).take();
+        let written = *work::lock(&work.reorder.taken);
         match (spawned, failed) {
             (Err(e), _) | (Ok(()), Some(e)) => Err(e),
             (Ok(()), None) if written < total => Err(IngestError::Internal(format!(

@@ -1,5 +1,6 @@
 //! Shared helpers of the Bridge raw/numpy reader tests: fixture paths (`AVDC_SHARED_DATA`, default
 //! `../shared/data` beside the workspace root), `episodes.csv` rows, and copying a trajectory into a temp tree.
+//! `copy_tree` (editable copies of read-only fixtures) serves the other pipeline tests too.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};

@@ -303,10 +303,7 @@ fn transposed_2d(t: &FlexTensor) -> Option<(&[f32], usize, usize)> {
 /// `t` as a contiguous f32 tensor whose storage is exactly its elements, so that `storage_mut`
 /// updates it in place (or copies it once, if it is shared).
 fn exclusive_f32(t: FlexTensor, what: &str) -> FlexTensor {
-    let exact = t.is_contiguous()
-        && t.layout().start_offset() == 0
-        && t.bytes().len() == t.shape().num_elements() * 4;
-    if exact && t.as_slice::<f32>().is_some() {
+    if t.is_contiguous() && exact_dims(&t).is_some() {
         t
     } else {
         let c = contiguous_f32(&t, what);

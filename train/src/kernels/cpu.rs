@@ -255,9 +255,13 @@ impl Blocking {
 /// The last bound is for the weights: every block repacks the weight matrix (`m` by `rows`) and, in the
 /// weight gradient, reads and writes all of `dWᵀ`; that traffic exceeds what the block saves
 /// (`rows · cols` floats each way) once a block has fewer columns than `m`. Convs with many channels on
-/// small images then get a single block, as before.
+/// small images then get a single block, as before; so does a pointwise conv, which multiplies its input
+/// in place (no im2col).
 fn blocks(sh: &SpatialShape, rows: usize, m: usize, bl: Blocking) -> Vec<(usize, usize)> {
     let total = sh.f * sh.ho();
+    if sh.is_pointwise() {
+        return vec![(0, total)];
+    }
     let cols = (bl.bytes / (4 * rows).max(1))
         .max(bl.min_cols)
         .max(bl.per_channel * m);
@@ -268,13 +272,14 @@ fn blocks(sh: &SpatialShape, rows: usize, m: usize, bl: Blocking) -> Vec<(usize,
         .collect()
 }
 
-/// Columns of the widest of `blocks`.
-fn max_cols(sh: &SpatialShape, blocks: &[(usize, usize)]) -> usize {
-    blocks
+/// Scratch room for the im2col matrix (`rows` rows) of the widest of `blocks`; none for a pointwise conv.
+fn block_scratch(sh: &SpatialShape, rows: usize, blocks: &[(usize, usize)]) -> Scratch {
+    let cols = blocks
         .iter()
         .map(|(g0, g1)| (g1 - g0) * sh.wo())
         .max()
-        .unwrap_or(0)
+        .unwrap_or(0);
+    Scratch::new(if sh.is_pointwise() { 0 } else { rows * cols })
 }
 
 /// im2col of the output rows `g0..g1` of batch item `xb [Ci, F, H, W]` into
@@ -435,16 +440,8 @@ pub fn spatial_forward_with(
     assert_eq!(bias.len(), sh.co, "spatial conv: bias length");
     let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
     let mut out = vec![0.0f32; sh.out_len()];
-    let block_list = if sh.is_pointwise() {
-        vec![(0, sh.f * sh.ho())]
-    } else {
-        blocks(sh, rows, sh.co, bl)
-    };
-    let mut cols = Scratch::new(if sh.is_pointwise() {
-        0
-    } else {
-        rows * max_cols(sh, &block_list)
-    });
+    let block_list = blocks(sh, rows, sh.co, bl);
+    let mut cols = block_scratch(sh, rows, &block_list);
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     let wmat = Mat {
         ptr: w.as_ptr(),
@@ -532,16 +529,8 @@ pub fn spatial_backward_with(
     let mut db = vec![0.0f32; sh.co];
     let mut dx = need_dx.then(|| vec![0.0f32; sh.x_len()]);
     let im2 = !sh.is_pointwise();
-    let block_list = if im2 {
-        blocks(sh, rows, sh.co, bl)
-    } else {
-        vec![(0, sh.f * sh.ho())]
-    };
-    let mut cols = Scratch::new(if im2 {
-        rows * max_cols(sh, &block_list)
-    } else {
-        0
-    });
+    let block_list = blocks(sh, rows, sh.co, bl);
+    let mut cols = block_scratch(sh, rows, &block_list);
     // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
     let mut flipped = (need_dx && im2 && sh.s == 1).then(|| {
         let k = sh.k;
@@ -562,14 +551,14 @@ pub fn spatial_backward_with(
             ..*sh
         };
         let dblocks = blocks(&dsh, dsh.rows(), sh.ci, bl);
-        let buf = Scratch::new(dsh.rows() * max_cols(&dsh, &dblocks));
+        let buf = block_scratch(&dsh, dsh.rows(), &dblocks);
         (wf, dsh, dblocks, buf)
     });
-    let mut dcols = Scratch::new(if need_dx && im2 && flipped.is_none() {
-        rows * max_cols(sh, &block_list)
+    let mut dcols = if need_dx && flipped.is_none() {
+        block_scratch(sh, rows, &block_list)
     } else {
-        0
-    });
+        Scratch::new(0)
+    };
     let wt = Mat {
         ptr: w.as_ptr(),
         rs: 1,
@@ -904,7 +893,7 @@ mod tests {
     }
 
     // Stride 1 with k = 3 and k = 5 (a kernel wider than the image: rows and columns only partly valid, and
-    // one-pixel planes), the cases of `shifted_plane`; stride 2 with k = 3 and 5; a pointwise conv.
+    // one-pixel planes), the cases of `shifted_rows`; stride 2 with k = 3 and 5; a pointwise conv.
     const SHAPES: [SpatialShape; 7] = [
         SpatialShape {
             b: 1,
