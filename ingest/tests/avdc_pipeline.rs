@@ -399,3 +399,54 @@ fn errors_while_writing_stop_every_job_count_the_same_way() {
         );
     }
 }
+
+/// Many small units and more jobs than CPUs: the per-unit loops (one rayon broadcast job per pool thread,
+/// `pipeline/work.rs`) run far ahead of the writer and block on the reorder window (`4 × jobs` units) between
+/// units, while their frames are stolen across the pool. The bytes, the rejects and their order must be those of
+/// one job, and the run must finish (a loop blocking on the window while holding a frame job would hang here).
+#[test]
+fn many_units_and_more_jobs_than_cpus_write_the_bytes_of_one_job() {
+    let tmp = tempfile::tempdir().unwrap();
+    let input = tmp.path().join("in");
+    for u in 0..60u32 {
+        let seq = input.join(format!(
+            "metaworld_dataset/task-{}/corner/{:03}",
+            u % 7,
+            u / 7
+        ));
+        std::fs::create_dir_all(&seq).unwrap();
+        for t in 0..(2 + u % 3) {
+            let png = encode_png(&img(8 + u % 2, 6, (u * 5 + t) as u8)).unwrap();
+            let png = if u == 23 && t == 1 {
+                png[..png.len() / 2].to_vec() // one truncated frame: that video is a reject
+            } else {
+                png
+            };
+            std::fs::write(seq.join(format!("{t}.png")), png).unwrap();
+        }
+    }
+    let run = |jobs: usize| {
+        let out = tmp.path().join(format!("out{jobs}"));
+        let mut c = IngestConfig::new(vec![input.clone()], out.clone());
+        c.jobs = jobs;
+        c.shard_bytes = 4096;
+        let report = pipeline::ingest(&c).unwrap();
+        let rejects: Vec<String> = report
+            .manifest
+            .rejects
+            .iter()
+            .map(|r| r.path.clone())
+            .collect();
+        (report.manifest.videos, rejects, shard_files(&out))
+    };
+    let one = run(1);
+    assert_eq!(one.0, 59);
+    assert_eq!(one.1.len(), 1, "{:?}", one.1);
+    assert!(one.1[0].contains("task-2/corner/003"), "{:?}", one.1);
+    assert!(one.2.len() > 5, "{} shards", one.2.len());
+    for jobs in [3, 8] {
+        let many = run(jobs);
+        assert_eq!((many.0, &many.1), (one.0, &one.1), "--jobs {jobs}");
+        assert!(many.2 == one.2, "--jobs {jobs}: shard bytes differ");
+    }
+}

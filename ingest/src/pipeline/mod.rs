@@ -2,11 +2,11 @@
 //!
 //! Why this shape:
 //! - **Deterministic bytes.** Units are discovered in sorted order and written strictly in that order, whatever
-//!   `--jobs` is: `jobs` worker threads take units from a shared counter and park their results in a reorder
-//!   buffer, and the results are written strictly by index. The buffer holds at most `4 × jobs` units, so
-//!   memory stays bounded however large the input is. A unit's per-frame work (decode, verify, compress) runs
-//!   in parallel on a rayon pool of `jobs` threads, results kept in frame order (`work.rs` says why the
-//!   workers are not rayon jobs themselves).
+//!   `--jobs` is: each thread of a rayon pool of `jobs` threads runs one loop that takes units from a shared
+//!   counter and parks their results in a reorder buffer, and the results are written strictly by index. The
+//!   buffer holds at most `4 × jobs` units, so memory stays bounded however large the input is. A unit's
+//!   per-frame work (decode, verify, compress) runs in parallel on the same pool, results kept in frame order
+//!   (`work.rs` says why the loops are broadcast jobs and cannot deadlock on the buffer).
 //! - **`jobs` CPUs, not more.** No thread of its own writes: with one job the calling thread loads, processes
 //!   and writes each unit, so a one-CPU job-array slot is not oversubscribed; with more, the pool thread that
 //!   parks the next unit in order writes it (`work.rs` says why; the writer's sha256, copies and writes are
@@ -556,29 +556,15 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         work.run_inline(start_unit, &mut sink)
     } else {
         let sink = Mutex::new(sink);
-        let spawned = std::thread::scope(|scope| {
-            for k in 0..cfg.jobs {
-                let spawned = std::thread::Builder::new()
-                    .name(format!("avdc-ingest-{k}"))
-                    .spawn_scoped(scope, || work.worker(&sink));
-                if let Err(e) = spawned {
-                    work.abort();
-                    return Err(IngestError::Usage(format!(
-                        "--jobs {}: could not start worker thread {k}: {e}",
-                        cfg.jobs
-                    )));
-                }
-            }
-            Ok(())
-        });
+        work.pool.broadcast(|_| work.worker(&sink));
         let failed = work::lock(&work.reorder.failed).take();
         let written = *work::lock(&work.reorder.taken);
-        match (spawned, failed) {
-            (Err(e), _) | (Ok(()), Some(e)) => Err(e),
-            (Ok(()), None) if written < total => Err(IngestError::Internal(format!(
+        match failed {
+            Some(e) => Err(e),
+            None if written < total => Err(IngestError::Internal(format!(
                 "the workers stopped after {written} of {total} units"
             ))),
-            (Ok(()), None) => Ok(()),
+            None => Ok(()),
         }
     };
     reporter.finish();

@@ -1,13 +1,16 @@
 //! The worker side of the pipeline: load and process units, park the results in the reorder buffer.
 //!
-//! Why workers are plain threads and the per-frame work runs on a separate rayon pool: a unit's frames are
-//! decoded, verified and compressed in parallel (rayon), and a rayon thread that waits for its parallel work
-//! may run *other* queued rayon jobs meanwhile. If the per-unit loops were rayon jobs themselves, a worker could
-//! pick up a second worker's loop while waiting, and that loop could then block on the reorder window, which only
-//! opens once the first worker's unit — suspended under it on the same stack — is written: a deadlock. So the
-//! `jobs` loops run on their own threads (the only place that blocks on the window) and each hands its unit to
-//! the pool with [`rayon::ThreadPool::install`]; a job stolen there is a whole unit, which never blocks on the
-//! window and always finishes.
+//! Why the per-unit loops run by [`rayon::ThreadPool::broadcast`]: a unit's frames are decoded, verified and
+//! compressed in parallel (rayon), and a rayon thread that waits for its parallel work runs *other* queued rayon
+//! jobs meanwhile. Were the per-unit loops ordinary rayon jobs, a thread could pick up a second loop while
+//! waiting, and that loop could block on the reorder window, which only opens once the first loop's unit —
+//! suspended under it on the same stack — is written: a deadlock. A broadcast job sits in its own thread's
+//! broadcast queue, which no other thread steals from, so each pool thread runs exactly one loop, at the bottom
+//! of its stack; all it can steal while waiting are other units' frame jobs, which never block and always finish.
+//! The loops are therefore the only place that blocks on the window, and only between units. (The loops used
+//! to run on `jobs` threads of their own that handed each unit to the pool with `install`: every unit then
+//! cost two thread wake-ups, and on the 2-CPU VM the traced `--jobs 2` run lost 3–4 ms per pool thread in gaps
+//! between units, 1.78× `--jobs 1` against 1.90× now.)
 //!
 //! Why there is no writer thread: the pool thread that parks a unit writes every parked unit that is next in
 //! order, unless another thread is writing (a `try_lock`, never a wait). A writer thread of its own was a third
@@ -60,6 +63,19 @@ pub(super) struct Reorder {
     pub(super) abort: AtomicBool,
     /// The first error writing met; set together with `abort`.
     pub(super) failed: Mutex<Option<IngestError>>,
+}
+
+/// Stops every loop when the loop holding it unwinds (a bug of ours while writing): the others would otherwise
+/// wait on the reorder window for a unit that will never be written, and the broadcast that re-raises the panic
+/// would never return.
+struct AbortOnPanic<'w, 'a>(&'w Work<'a>);
+
+impl Drop for AbortOnPanic<'_, '_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.0.abort();
+        }
+    }
 }
 
 /// What the workers share.
@@ -119,7 +135,7 @@ impl Work<'_> {
     }
 
     /// Stops the workers (they finish the unit in hand, then leave).
-    pub(super) fn abort(&self) {
+    fn abort(&self) {
         self.reorder.abort.store(true, Ordering::SeqCst);
         self.reorder.room.notify_all();
     }
@@ -162,9 +178,11 @@ impl Work<'_> {
         }
     }
 
-    /// One worker: takes units from the shared counter until none are left or writing failed; each unit runs
-    /// on the pool and, once parked, is written there by [`Work::drain`].
+    /// One worker loop, run once on every pool thread by [`rayon::ThreadPool::broadcast`]: takes units from
+    /// the shared counter until none are left or writing failed, runs each on this thread (its frames spread
+    /// over the pool) and, once parked, writes it by [`Work::drain`].
     pub(super) fn worker(&self, sink: &Mutex<Sink>) {
+        let _stop_all = AbortOnPanic(self);
         let reorder = &self.reorder;
         loop {
             if reorder.abort.load(Ordering::Relaxed) {
@@ -183,11 +201,9 @@ impl Work<'_> {
             if reorder.abort.load(Ordering::Relaxed) {
                 break;
             }
-            self.pool.install(|| {
-                let res = self.run_caught(i);
-                lock(&reorder.slots).insert(i, res);
-                self.drain(sink);
-            });
+            let res = self.run_caught(i);
+            lock(&reorder.slots).insert(i, res);
+            self.drain(sink);
         }
     }
 }
