@@ -147,18 +147,29 @@ impl Default for ShardWriterOptions {
     }
 }
 
-/// Hashes and counts everything written through it.
-struct HashingWriter<W: Write> {
-    inner: W,
+/// The byte sink under a shard's Arrow writer: hashes and counts everything written through it, and keeps the
+/// disk close behind (see [`ShardSink::request_sync`]).
+struct ShardSink {
+    inner: BufWriter<File>,
     hasher: Sha256,
     bytes: u64,
+    /// Bytes handed to the kernel when the last background flush was asked for.
+    flushed_to: u64,
+    /// Flushes the file to disk while it is written; started at the first step.
+    syncer: Option<BackgroundSync>,
 }
 
-impl<W: Write> Write for HashingWriter<W> {
+/// Ask for a background flush of a shard every this many bytes handed to the kernel; also the largest piece a
+/// write hands over at once, and the capacity of the buffer that gathers the Arrow writer's small writes.
+const SYNC_STEP: u64 = 256 << 10;
+
+impl Write for ShardSink {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        self.hasher.update(&buf[..n]);
+        let piece = &buf[..buf.len().min(SYNC_STEP as usize)];
+        let n = self.inner.write(piece)?;
+        self.hasher.update(&piece[..n]);
         self.bytes += n as u64;
+        self.request_sync();
         Ok(n)
     }
     fn flush(&mut self) -> std::io::Result<()> {
@@ -166,40 +177,34 @@ impl<W: Write> Write for HashingWriter<W> {
     }
 }
 
-struct OpenShard {
-    file: String,
-    tmp: PathBuf,
-    path: PathBuf,
-    codec: Codec,
-    writer: FileWriter<HashingWriter<BufWriter<File>>>,
-    rows: u64,
-    frames: u64,
-    first_global_index: u64,
-    /// Bytes handed to the kernel when the last background flush was asked for.
-    flushed_to: u64,
-    /// Flushes the file to disk while it is written; started at the first step.
-    syncer: Option<BackgroundSync>,
-}
+impl ShardSink {
+    fn new(file: File) -> ShardSink {
+        ShardSink {
+            inner: BufWriter::with_capacity(SYNC_STEP as usize, file),
+            hasher: Sha256::new(),
+            bytes: 0,
+            flushed_to: 0,
+            syncer: None,
+        }
+    }
 
-/// Ask for a background flush of a shard every this many bytes.
-const SYNC_STEP: u64 = 1 << 20;
-
-impl OpenShard {
     /// Every [`SYNC_STEP`] bytes handed to the kernel, asks the background thread to flush the file to disk
-    /// (`fdatasync`), so the fsync at close only has the last step left to wait for. Why: on this project's VMs a
-    /// flush costs about 1.3 ms per MB written since the previous flush, however long ago the kernel wrote the
+    /// (`fdatasync`), so the fsync at close only has the last piece left to wait for. Why: on this project's VMs
+    /// a flush costs about 1.3 ms per MB written since the previous flush, however long ago the kernel wrote the
     /// pages (the host's cache is what gets flushed; `sync_file_range` did not shorten it). The 17 MB Meta-World
     /// dense shard waited 20–25 ms in its final fsync with both CPUs idle, a tenth of the ingest and all serial.
+    /// Why pieces of a write: the Arrow writer hands over a whole record batch (a video, ~1.6 MB of Meta-World
+    /// frames) in one write; asked for only after it, the flush at close still covered the last video and took
+    /// ~4 ms, where pieces leave it the last quarter MB (measured in `avdc-ingest-bench`'s passthrough runs).
     fn request_sync(&mut self) {
-        let sink = self.writer.get_ref();
-        let handed = sink.bytes - sink.inner.buffer().len() as u64;
+        let handed = self.bytes - self.inner.buffer().len() as u64;
         if handed < self.flushed_to + SYNC_STEP {
             return;
         }
         self.flushed_to = handed;
         if self.syncer.is_none() {
             // Without a clone of the handle or a thread, the fsync at close does all the flushing.
-            self.syncer = sink
+            self.syncer = self
                 .inner
                 .get_ref()
                 .try_clone()
@@ -210,6 +215,17 @@ impl OpenShard {
             s.request();
         }
     }
+}
+
+struct OpenShard {
+    file: String,
+    tmp: PathBuf,
+    path: PathBuf,
+    codec: Codec,
+    writer: FileWriter<ShardSink>,
+    rows: u64,
+    frames: u64,
+    first_global_index: u64,
 }
 
 /// A thread that runs `fdatasync` on a shard file whenever asked, one at a time, coalescing requests.
@@ -384,7 +400,6 @@ impl ShardWriter {
                 path: open.tmp.clone(),
                 source,
             })?;
-        open.request_sync();
         open.rows += records.len() as u64;
         open.frames += records.iter().map(|r| r.frames.len() as u64).sum::<u64>();
         self.next_global += records.len() as u64;
@@ -412,11 +427,7 @@ impl ShardWriter {
             path: tmp.clone(),
             source,
         })?;
-        let sink = HashingWriter {
-            inner: BufWriter::with_capacity(1 << 20, f),
-            hasher: Sha256::new(),
-            bytes: 0,
-        };
+        let sink = ShardSink::new(f);
         let options =
             IpcWriteOptions::try_new(64, false, MetadataVersion::V5).map_err(|source| {
                 ShardError::Arrow {
@@ -438,8 +449,6 @@ impl ShardWriter {
             rows: 0,
             frames: 0,
             first_global_index: self.next_global,
-            flushed_to: 0,
-            syncer: None,
         })
     }
 
@@ -456,17 +465,17 @@ impl ShardWriter {
             rows,
             frames,
             first_global_index,
-            flushed_to: _,
-            syncer,
         } = open;
         let sink = writer.into_inner().map_err(|source| ShardError::Arrow {
             path: tmp.clone(),
             source,
         })?;
-        let HashingWriter {
+        let ShardSink {
             inner,
             hasher,
             bytes,
+            flushed_to: _,
+            syncer,
         } = sink;
         let f = inner.into_inner().map_err(|e| ShardError::Io {
             path: tmp.clone(),

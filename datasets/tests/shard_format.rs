@@ -144,6 +144,43 @@ fn raw_shards_are_read_zero_copy() {
     }
 }
 
+/// A record batch far larger than the writer's 256 KiB pieces (the sink hands big writes to the kernel in pieces
+/// and asks for background flushes between them, `shard.rs`): the manifest's sha256 and size are the file's,
+/// and every byte reads back.
+#[test]
+fn batches_larger_than_the_write_pieces_hash_and_read_back_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let big = |i: u32| {
+        let mut r = record(i, 0, Codec::Raw);
+        r.frames = (0..9)
+            .map(|t| Frame::Rgb8 {
+                width: 320,
+                height: 240,
+                data: pixels(i * 31 + t, 320, 240).into_raw(),
+            })
+            .collect();
+        (r, Codec::Raw)
+    };
+    let recs = vec![big(0), (record(1, 3, Codec::Raw), Codec::Raw), big(2)];
+    let shards = write_dataset(dir.path(), &recs, 1 << 30);
+    assert_eq!(shards.len(), 1);
+    let (sha, bytes) =
+        avdc_datasets::shard::file_sha256(&dir.path().join(&shards[0].file)).unwrap();
+    assert!(bytes > 4_000_000, "{bytes} bytes");
+    assert_eq!(
+        (sha.as_str(), bytes),
+        (shards[0].sha256.as_str(), shards[0].bytes)
+    );
+    let ds = Dataset::open(dir.path()).unwrap();
+    for (i, t) in [(0usize, 0u32), (0, 8), (2, 4), (2, 8)] {
+        assert_eq!(
+            ds.decode_frame(i, t as usize).unwrap(),
+            pixels(i as u32 * 31 + t, 320, 240)
+        );
+    }
+    assert_eq!(ds.decode_frame(1, 2).unwrap(), pixels(31 + 2, 12, 8));
+}
+
 #[test]
 fn rolls_over_on_size_and_on_codec_and_indexes_globally() {
     let dir = tempfile::tempdir().unwrap();
