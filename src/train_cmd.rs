@@ -345,7 +345,7 @@ pub struct EvalArgs {
     /// Videos to generate.
     #[arg(long, default_value_t = 32)]
     pub samples: usize,
-    /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps.
+    /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps, else diffusion.sampling_timesteps.
     #[arg(long)]
     pub sampling: Option<String>,
     /// Classifier-free guidance weight (float). Default: the run's sample.guidance.
@@ -453,7 +453,8 @@ pub struct SampleArgs {
     /// Output GIF; a PNG strip is written beside it.
     #[arg(long)]
     pub out: PathBuf,
-    /// Sampling steps (DDIM below 100, DDPM at 100). Default: the run's sample.steps.
+    /// Sampling steps (DDIM below 100, DDPM at 100). Default: the run's sample.steps, else
+    /// diffusion.sampling_timesteps.
     #[arg(long)]
     pub steps: Option<usize>,
     /// Guidance weight (float). Default: the run's sample.guidance.
@@ -531,7 +532,7 @@ pub struct AblateArgs {
     /// Videos generated per evaluation.
     #[arg(long, default_value_t = 16)]
     pub eval_samples: usize,
-    /// Sampling steps of the evaluations (default: the preset's sample.steps).
+    /// Sampling steps of the evaluations (default: the preset's sample.steps, else diffusion.sampling_timesteps).
     #[arg(long)]
     pub eval_sampling_steps: Option<usize>,
     /// Override for both arms, repeatable.

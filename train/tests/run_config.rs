@@ -67,6 +67,31 @@ fn inconsistent_settings_and_unknown_keys_are_named() {
     assert!(e.contains("text.random_width"), "{e}");
 }
 
+/// One key sets the sampling steps, as the original's one `sampling_timesteps` argument does:
+/// `diffusion.sampling_timesteps` unless `sample.steps` overrides it (the key a resume may change).
+#[test]
+fn sampling_steps_follow_the_diffusion_section_unless_sample_steps_is_set() {
+    let p = preset("tiny-cpu");
+    let c = RunConfig::load(&p, &[]).unwrap();
+    assert_eq!((c.sample.steps, c.sample_steps()), (None, 10));
+    let c = RunConfig::load(&p, &["diffusion.sampling_timesteps=7".into()]).unwrap();
+    assert_eq!(c.sample_steps(), 7);
+    let c = RunConfig::load(&p, &["sample.steps=3".into()]).unwrap();
+    assert_eq!(c.sample_steps(), 3);
+    // The original's default for every other preset: 100 of 100 steps, i.e. ancestral DDPM.
+    for name in ["metaworld", "ithor", "bridge", "human-finetune"] {
+        assert_eq!(
+            RunConfig::load(&preset(name), &[]).unwrap().sample_steps(),
+            100,
+            "{name}"
+        );
+    }
+    for bad in ["sample.steps=0", "sample.steps=101"] {
+        let e = RunConfig::load(&p, &[bad.into()]).unwrap_err().to_string();
+        assert!(e.contains("sample.steps"), "{bad}: {e}");
+    }
+}
+
 #[test]
 fn resume_allows_schedule_keys_and_refuses_shape_keys() {
     let p = preset("tiny-cpu");

@@ -71,7 +71,8 @@ pub struct AblateOptions {
     pub eval_every: u64,
     /// Generated videos per evaluation.
     pub eval_samples: usize,
-    /// Sampling steps of the evaluation (default: the preset's `sample.steps`).
+    /// Sampling steps of the evaluation (default: the preset's `sample.steps`, else its
+    /// `diffusion.sampling_timesteps`).
     pub eval_sampling_steps: Option<usize>,
     /// Overrides for both arms.
     pub sets: Vec<String>,

@@ -213,8 +213,12 @@ fn default_keep_last() -> usize {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SampleConfig {
-    /// DDIM steps (100 = ancestral DDPM, as the original's default).
-    pub steps: usize,
+    /// Sampling steps of milestones, evaluation and `avdc-sample` (DDIM below `diffusion.timesteps`, ancestral
+    /// DDPM at it). Absent: `diffusion.sampling_timesteps`, the original's `sampling_timesteps`, so that one
+    /// key sets what the original's one argument does; this key exists to change it on `--resume`, where the
+    /// diffusion section is fixed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<usize>,
     /// Classifier-free guidance weight (0 = off).
     pub guidance: f64,
     /// Validation clips rendered at each milestone.
@@ -226,7 +230,7 @@ pub struct SampleConfig {
 impl Default for SampleConfig {
     fn default() -> Self {
         SampleConfig {
-            steps: 10,
+            steps: None,
             guidance: 0.0,
             clips: 2,
             scale: 4,
@@ -318,6 +322,14 @@ impl RunConfig {
         self.text.config = self.text.config.as_deref().map(absolute);
     }
 
+    /// Sampling steps of milestones, evaluation and `avdc-sample`: `sample.steps`, else
+    /// `diffusion.sampling_timesteps`.
+    pub fn sample_steps(&self) -> usize {
+        self.sample
+            .steps
+            .unwrap_or(self.diffusion.sampling_timesteps)
+    }
+
     /// Checks that the sections agree with each other.
     pub fn validate(&self) -> Result<(), RunConfigError> {
         let frames = self.data.sampler.frames();
@@ -369,6 +381,17 @@ impl RunConfig {
             return Err(RunConfigError::Inconsistent {
                 key: "train.batch_size",
                 reason: "batch_size and grad_accum must be at least 1".into(),
+            });
+        }
+        if let Some(steps) = self.sample.steps
+            && !(1..=self.diffusion.timesteps).contains(&steps)
+        {
+            return Err(RunConfigError::Inconsistent {
+                key: "sample.steps",
+                reason: format!(
+                    "{steps} is not in 1..={} (diffusion.timesteps)",
+                    self.diffusion.timesteps
+                ),
             });
         }
         if self.train.save_every == 0 {

@@ -170,7 +170,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, TrainError> {
     }
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
     let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.device)?;
-    let steps = opts.steps.unwrap_or(cfg.sample.steps);
+    let steps = opts.steps.unwrap_or(cfg.sample_steps());
     let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
     let frames = cfg.model.sample_per_seq - 1;
     let progress = Progress::new("eval", 0, opts.samples as u64, 1);

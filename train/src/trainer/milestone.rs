@@ -90,7 +90,7 @@ pub fn write_milestone(
         batch.x_cond_shape,
         &batch.tasks,
         frames,
-        cfg.sample.steps,
+        cfg.sample_steps(),
         cfg.sample.guidance,
         cfg.train.seed,
         device,

@@ -26,7 +26,7 @@ pub struct SampleOptions {
     pub text: String,
     /// Output GIF (a PNG strip is written beside it).
     pub out: PathBuf,
-    /// Sampling steps (default: the run's `sample.steps`).
+    /// Sampling steps (default: the run's `sample.steps`, else its `diffusion.sampling_timesteps`).
     pub steps: Option<usize>,
     /// Guidance weight (default: the run's `sample.guidance`).
     pub guidance: Option<f64>,
@@ -91,7 +91,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         [1, 3, oh, ow],
         std::slice::from_ref(&opts.text),
         frames,
-        opts.steps.unwrap_or(cfg.sample.steps),
+        opts.steps.unwrap_or(cfg.sample_steps()),
         opts.guidance.unwrap_or(cfg.sample.guidance),
         opts.seed,
         &opts.device,
