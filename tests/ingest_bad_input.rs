@@ -72,6 +72,9 @@ fn bad_frames_and_folders_are_rejected_by_name() {
     // Empty trajectory: a sequence folder with no frames.
     std::fs::create_dir_all(mw.join("hammer/corner3/007")).unwrap();
     std::fs::write(mw.join("hammer/corner3/007/notes.txt"), b"no frames here").unwrap();
+    // Unreadable folder: a sequence folder that is a symbolic link whose target is gone (tests run as root in
+    // CI, where no permission bits make a folder unreadable; a dangling link does, for every user).
+    std::os::unix::fs::symlink(tmp.path().join("gone"), mw.join("hammer/corner3/008")).unwrap();
 
     let out = tmp.path().join("ds");
     let r = ingest(&root, &out, &[]);
@@ -91,9 +94,10 @@ fn bad_frames_and_folders_are_rejected_by_name() {
     find("door-open/corner2/000/01.png", "decode");
     find("door-open/corner3/000/03.png", "different sizes");
     find("hammer/corner/000/00.png", "absurd image size");
-    find("hammer/corner2/000/action.pkl", "");
+    find("hammer/corner2/000/action.pkl", "pickle truncated");
     find("hammer/corner3/007", "empty trajectory");
-    assert_eq!(m.rejects.len(), 6);
+    find("hammer/corner3/008", "unreadable folder");
+    assert_eq!(m.rejects.len(), 7);
     assert!(
         r.stderr
             .contains("rejected: metaworld_dataset/door-open/corner/000/02.png"),
@@ -103,7 +107,7 @@ fn bad_frames_and_folders_are_rejected_by_name() {
     // The kept videos verify.
     assert_eq!(run(DATA, &[&"verify", &out], &[]).code, 0);
     let card = std::fs::read_to_string(out.join("README.md")).unwrap();
-    assert!(card.contains("rejected inputs: 6"), "{card}");
+    assert!(card.contains("rejected inputs: 7"), "{card}");
 
     // --strict: stops at the first reject, exit 1, no manifest.
     let strict = tmp.path().join("strict");

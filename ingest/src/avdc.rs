@@ -37,13 +37,29 @@ pub fn relative_key(path: &Path, root: &Path) -> String {
 
 /// Sub-folders of `dir`, sorted by name; an unreadable `dir` is reported.
 fn subdirs(dir: &Path) -> Result<Vec<PathBuf>, std::io::Error> {
-    let mut out: Vec<PathBuf> = std::fs::read_dir(dir)?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.is_dir())
-        .collect();
+    Ok(subdirs_and_broken(dir)?.0)
+}
+
+/// A symbolic link whose target cannot be read, and why.
+type BrokenLink = (PathBuf, std::io::Error);
+
+/// [`subdirs`], and the entries that are symbolic links whose target cannot be read (dangling, a loop, no
+/// permission), each with the error: where the layout says every entry is a folder, such a link is a folder
+/// that cannot be read, not something to pass over in silence.
+fn subdirs_and_broken(dir: &Path) -> Result<(Vec<PathBuf>, Vec<BrokenLink>), std::io::Error> {
+    let (mut out, mut broken) = (Vec::new(), Vec::new());
+    for e in std::fs::read_dir(dir)?.flatten() {
+        let p = e.path();
+        match std::fs::metadata(&p) {
+            Ok(m) if m.is_dir() => out.push(p),
+            Ok(_) => {}
+            Err(err) if e.file_type().is_ok_and(|t| t.is_symlink()) => broken.push((p, err)),
+            Err(_) => {}
+        }
+    }
     out.sort();
-    Ok(out)
+    broken.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok((out, broken))
 }
 
 /// Every folder named `name` at or below `root` (sorted), with unreadable folders as rejects.
@@ -86,8 +102,16 @@ fn dirs_at_depth(
     for _ in 0..levels {
         let mut next = Vec::new();
         for d in &current {
-            match subdirs(d) {
-                Ok(s) => next.extend(s),
+            match subdirs_and_broken(d) {
+                Ok((s, broken)) => {
+                    next.extend(s);
+                    rejects.extend(broken.into_iter().map(|(p, e)| Reject {
+                        path: relative_key(&p, root),
+                        reason: format!(
+                            "unreadable folder (a symbolic link whose target cannot be read): {e}"
+                        ),
+                    }));
+                }
                 Err(e) => rejects.push(Reject {
                     path: relative_key(d, root),
                     reason: format!("unreadable folder: {e}"),
