@@ -303,6 +303,7 @@ fn recorded_config(cfg: &IngestConfig, formats: &[(PathBuf, Vec<String>)]) -> se
         "shard_of": cfg.shard_of.map(|(i, n)| format!("{i}/{n}")),
         "fps": cfg.reader.fps,
         "captions": cfg.reader.captions.as_ref().map(|p| p.display().to_string()),
+        "max_side": cfg.reader.max_side,
     })
 }
 
@@ -601,4 +602,53 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         resumed_shards,
         formats,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every option that shapes the output is in the recorded config, so `--resume` with another value is
+    /// refused (its digest differs) and the manifest says how the dataset was made.
+    #[test]
+    fn the_recorded_config_holds_every_output_shaping_option() {
+        let base = IngestConfig::new(vec!["in".into()], "out".into());
+        let formats = vec![(PathBuf::from("in"), vec!["videos".to_string()])];
+        let rec = |c: &IngestConfig| recorded_config(c, &formats);
+        let variants: Vec<IngestConfig> = vec![
+            IngestConfig {
+                reader: ReaderOptions {
+                    max_side: Some(256),
+                    ..ReaderOptions::default()
+                },
+                ..base.clone()
+            },
+            IngestConfig {
+                reader: ReaderOptions {
+                    fps: Some(5.0),
+                    ..ReaderOptions::default()
+                },
+                ..base.clone()
+            },
+            IngestConfig {
+                frames: FrameOptions {
+                    resize: Some((64, 48)),
+                    ..FrameOptions::default()
+                },
+                ..base.clone()
+            },
+            IngestConfig {
+                shard_bytes: 1 << 20,
+                ..base.clone()
+            },
+            IngestConfig {
+                shard_of: Some((0, 2)),
+                ..base.clone()
+            },
+        ];
+        for v in &variants {
+            assert_ne!(rec(v), rec(&base), "{v:?}");
+        }
+        assert_eq!(rec(&variants[0])["max_side"], 256);
+    }
 }
