@@ -423,3 +423,155 @@ fn kill_9_never_leaves_a_shard_a_reader_would_take() {
         }
     }
 }
+
+/// The dataset folder a user gets, as a user reads it: progress lines on stderr when it is not a terminal, the
+/// manifest (tool version, resolved config, every shard's rows, bytes and sha256 as the files have them), the
+/// README.md card's tables, and the text (non-JSON) forms of `avdc-data list` and `stats`.
+#[test]
+fn dataset_folder_manifest_card_progress_and_text_views() {
+    use sha2::{Digest, Sha256};
+
+    let input = shared_data("metaworld-avdc-dense");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    // No -q, stderr a pipe: plain progress lines, the last one with the totals.
+    let r = run(INGEST, &[&input, &"--out", &out], &[]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(
+        r.stderr
+            .contains("avdc-ingest: 11/11 units, 11 videos, 290 frames, 0 rejected"),
+        "{}",
+        r.stderr
+    );
+
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["tool"], "avdc-ingest");
+    assert_eq!(m["tool_version"], env!("CARGO_PKG_VERSION"));
+    assert_eq!(
+        (m["videos"].as_u64(), m["frames"].as_u64()),
+        (Some(11), Some(290))
+    );
+    let cfg = &m["config"];
+    assert_eq!(
+        cfg["inputs"][0]["formats"],
+        serde_json::json!(["metaworld"])
+    );
+    assert_eq!(cfg["shard_bytes"], 256u64 << 20);
+    assert!(cfg["frames"]["codec"].is_null() && cfg["frames"]["resize"].is_null());
+    let shards = m["shards"].as_array().unwrap();
+    let mut rows = 0;
+    for s in shards {
+        let file = out.join(s["file"].as_str().unwrap());
+        let bytes = std::fs::read(&file).unwrap();
+        assert_eq!(s["bytes"].as_u64(), Some(bytes.len() as u64), "{s}");
+        assert_eq!(
+            s["sha256"].as_str().unwrap(),
+            hex::encode(Sha256::digest(&bytes)),
+            "{s}"
+        );
+        let reader = avdc_datasets::shard::ShardReader::open(&file).unwrap();
+        assert_eq!(s["rows"].as_u64(), Some(reader.len() as u64), "{s}");
+        rows += reader.len();
+    }
+    assert_eq!(rows, 11);
+
+    let card = std::fs::read_to_string(out.join("README.md")).unwrap();
+    for line in [
+        "- videos: 11",
+        "- frames: 290 (per video 10..35)",
+        "| button press topdown | 1 |",
+        "| metaworld | 11 |",
+        "| corner | 11 |",
+        "| 320x240 | 11 |",
+        "| png | 290 |",
+    ] {
+        assert!(card.contains(line), "card lacks `{line}`:\n{card}");
+    }
+
+    let list = run(DATA, &[&"list", &out], &[]);
+    assert_eq!(list.code, 0, "{}", list.stderr);
+    let lines: Vec<&str> = list.stdout.lines().collect();
+    assert_eq!(lines.len(), 12, "{}", list.stdout);
+    assert!(
+        lines[0].starts_with("index\tvideo_id\ttask\tframes"),
+        "{}",
+        lines[0]
+    );
+    assert_eq!(
+        lines[1].split('\t').collect::<Vec<_>>(),
+        [
+            "0",
+            "metaworld_dataset/assembly/corner/000",
+            "assembly",
+            "35",
+            "320",
+            "240",
+            "corner",
+            "metaworld_dataset/assembly/corner/000"
+        ]
+    );
+    let stats = run(DATA, &[&"stats", &out], &[]);
+    assert_eq!(stats.code, 0, "{}", stats.stderr);
+    for want in [
+        "videos       11",
+        "frames       290",
+        "  1  door open",
+        "  11  320x240",
+    ] {
+        assert!(
+            stats.stdout.contains(want),
+            "stats lacks `{want}`:\n{}",
+            stats.stdout
+        );
+    }
+}
+
+/// `avdc-data verify` finds both kinds of damage and exits 4 naming them: a changed byte (the shard's sha256 no
+/// longer matches the manifest) and, with the manifest's checksum made to match, a frame that no longer decodes.
+#[test]
+fn verify_names_a_damaged_shard_and_an_undecodable_frame() {
+    use sha2::{Digest, Sha256};
+
+    let input = shared_data("metaworld-avdc-dense");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    assert_eq!(ingest(&input, &out, &[]).code, 0);
+    assert_eq!(run(DATA, &[&"verify", &out], &[]).code, 0);
+
+    // Where frame 5 of video 3 lies in the shard file.
+    let (file, start, len) = {
+        let ds = Dataset::open(&out).unwrap();
+        let map = ds.shards()[0].mapped().as_ptr() as usize;
+        let f = ds.row(3).unwrap().frame(5).unwrap().to_vec();
+        let at = ds.row(3).unwrap().frame(5).unwrap().as_ptr() as usize - map;
+        (out.join(&ds.manifest().shards[0].file), at, f.len())
+    };
+    let mut bytes = std::fs::read(&file).unwrap();
+    // Zero the middle of the frame's compressed data (its PNG header and trailer stay).
+    bytes[start + 200..start + len - 200].fill(0);
+    std::fs::write(&file, &bytes).unwrap();
+
+    let r = run(DATA, &[&"verify", &out], &[]);
+    assert_eq!(r.code, 4, "{}{}", r.stdout, r.stderr);
+    assert!(
+        r.stdout.contains("shard-00000.arrow") && r.stdout.contains("manifest says"),
+        "{}",
+        r.stdout
+    );
+
+    let mpath = out.join("manifest.json");
+    let mut m: serde_json::Value = serde_json::from_slice(&std::fs::read(&mpath).unwrap()).unwrap();
+    m["shards"][0]["sha256"] = hex::encode(Sha256::digest(&bytes)).into();
+    std::fs::write(&mpath, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+    let r = run(DATA, &[&"verify", &out], &[]);
+    assert_eq!(r.code, 4, "{}{}", r.stdout, r.stderr);
+    assert!(!r.stdout.contains("manifest says"), "{}", r.stdout);
+    assert!(
+        r.stdout
+            .contains("video 3 (`metaworld_dataset/button-press/corner/000`) frame 5:"),
+        "{}",
+        r.stdout
+    );
+    assert!(r.stdout.contains("1 problem in"), "{}", r.stdout);
+}

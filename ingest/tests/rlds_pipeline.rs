@@ -48,6 +48,30 @@ fn rlds_ingest_is_deterministic_and_lists_rejects() {
         "--jobs 1 and --jobs 2 wrote different shards"
     );
 
+    // What the shards hold is what the reader reads: the same frame bytes (passthrough), states and actions.
+    let reader = avdc_ingest::rlds::RldsReader::new();
+    let (units, _) = avdc_ingest::source::SourceReader::discover(&reader, &input);
+    let mut loaded = std::collections::HashMap::new();
+    for u in &units {
+        for v in avdc_ingest::source::SourceReader::load(&reader, u).videos {
+            loaded.insert(v.video_id.clone(), v);
+        }
+    }
+    let ds = avdc_datasets::Dataset::open(&tmp.path().join("out1")).unwrap();
+    assert_eq!(ds.len(), loaded.len());
+    for i in 0..ds.len() {
+        let stored = ds.row(i).unwrap().to_record().unwrap();
+        let src = &loaded[&stored.video_id];
+        assert!(stored.states.is_some() && stored.actions.is_some());
+        assert_eq!(
+            (&stored.task, &stored.states, &stored.actions),
+            (&src.task, &src.states, &src.actions),
+            "{}",
+            stored.video_id
+        );
+        assert!(stored.frames == src.frames, "{} frames", stored.video_id);
+    }
+
     // Corrupt record 1's payload: its two videos are rejects naming the record; the other four are kept.
     let mut bytes = std::fs::read(&shards[0]).unwrap();
     let o = record_offsets(&bytes)[1];

@@ -48,7 +48,9 @@ pub fn run(args: &VerifyArgs) -> anyhow::Result<i32> {
         );
         Ok(exit::OK)
     } else {
-        println!("{} problems in {}", found.len(), args.dir.display());
+        let n = found.len();
+        let noun = if n == 1 { "problem" } else { "problems" };
+        println!("{n} {noun} in {}", args.dir.display());
         Ok(exit::REJECTS)
     }
 }
