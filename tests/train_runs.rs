@@ -338,6 +338,86 @@ fn resume_rules_nan_and_finetune() {
     assert!(!f2.exists(), "a refused fine-tune left {}", f2.display());
 }
 
+/// A checkpoint's loader position and weights mean what they mean only on the same videos and text features:
+/// `--resume` with `data.path` at other videos, or with the text encoder's files changed, is refused naming
+/// the cause, and nothing is trained; the same dataset moved elsewhere (`data.path` is resumable) is accepted.
+#[test]
+fn resume_refuses_other_videos_and_a_changed_text_encoder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let tokenizer = tmp.path().join("tokenizer.json");
+    std::fs::copy(
+        root().join("data/clip-tokenizer/tokenizer.json"),
+        &tokenizer,
+    )
+    .unwrap();
+    let r = tmp.path().join("run");
+    let tok = format!("text.tokenizer={}", p(&tokenizer));
+    expect_code(
+        &run(
+            "avdc-train",
+            &train_args(&r, &["--max-steps", "1", "--set", &tok]),
+        ),
+        0,
+        "first step",
+    );
+    assert_eq!(latest_step(&r), 1);
+
+    // Other videos: the bundled ones at another size (same ids, other frame sizes).
+    let other = tmp.path().join("other");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
+        .arg(root().join("data/metaworld-avdc-dense"))
+        .args([
+            "--out",
+            &p(&other),
+            "-q",
+            "--resize",
+            "32x32",
+            "--codec",
+            "raw",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let set_data = |d: &Path| format!("data.path={}", p(d));
+    let o = run(
+        "avdc-train",
+        &resume_args(&r, &["--max-steps", "2", "--set", &set_data(&other)]),
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        text(&o).contains("data.path") && text(&o).contains("other videos"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(latest_step(&r), 1);
+
+    // The same dataset, moved: resumes.
+    let moved = tmp.path().join("moved");
+    std::fs::create_dir(&moved).unwrap();
+    for e in std::fs::read_dir(dataset()).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), moved.join(e.file_name())).unwrap();
+    }
+    expect_code(
+        &run(
+            "avdc-train",
+            &resume_args(&r, &["--max-steps", "2", "--set", &set_data(&moved)]),
+        ),
+        0,
+        "resume on the moved dataset",
+    );
+    assert_eq!(latest_step(&r), 2);
+
+    // The tokenizer file changed under the run (same path, other bytes): refused, naming the text encoder.
+    let mut bytes = std::fs::read(&tokenizer).unwrap();
+    bytes.extend_from_slice(b"\n");
+    std::fs::write(&tokenizer, bytes).unwrap();
+    let o = run("avdc-train", &resume_args(&r, &["--max-steps", "3"]));
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("text encoder"), "{}", text(&o));
+    assert_eq!(latest_step(&r), 2);
+}
+
 /// `avdc-train describe --json` on the paper presets gives the paper's parameter counts.
 #[test]
 fn describe_cli_counts_paper_presets() {

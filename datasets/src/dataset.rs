@@ -8,6 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
+use sha2::{Digest, Sha256};
 
 use crate::manifest::Manifest;
 use crate::schema::Codec;
@@ -100,6 +101,27 @@ impl Dataset {
     /// Metadata of every video, in global order.
     pub fn metas(&self) -> &[VideoMeta] {
         &self.metas
+    }
+
+    /// sha256 (hex) over every video's `video_id`, frame count, size and task, in global order: what a loader
+    /// position (epoch, index) refers to. Why not the shards' checksums: a moved copy, or the same videos
+    /// sharded or compressed differently, is the same data for a training run; another dataset is not. The
+    /// trainer records it in every checkpoint and refuses a `--resume` whose `data.path` has another.
+    pub fn videos_digest(&self) -> String {
+        let mut h = Sha256::new();
+        for m in &self.metas {
+            for part in [
+                m.video_id.as_bytes(),
+                &m.num_frames.to_le_bytes(),
+                &m.width.to_le_bytes(),
+                &m.height.to_le_bytes(),
+                m.task.as_bytes(),
+            ] {
+                h.update((part.len() as u64).to_le_bytes());
+                h.update(part);
+            }
+        }
+        hex::encode(h.finalize())
     }
 
     /// Metadata of video `i`.

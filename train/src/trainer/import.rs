@@ -226,6 +226,8 @@ pub fn import_avdc(
         },
         config_hash: cfg.hash(),
         text_encoder: format!("imported from {}", file.display()),
+        text_encoder_id: String::new(),
+        dataset: String::new(),
         versions: state::versions(),
     };
     let files = [

@@ -84,6 +84,14 @@ pub enum TrainError {
     /// The checkpoint store failed (existing checkpoints are untouched).
     #[error(transparent)]
     Store(#[from] avdc_checkpoints::StoreError),
+    /// `--resume` would continue on other videos or another text encoder than the checkpoints were trained with.
+    #[error("cannot resume run {}: {what}", run.display())]
+    ResumeMismatch {
+        /// The run folder.
+        run: PathBuf,
+        /// What differs, and what to do.
+        what: String,
+    },
     /// A checkpoint's state.json does not fit.
     #[error("checkpoint {path}: {reason}")]
     BadState {

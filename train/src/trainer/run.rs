@@ -162,6 +162,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     );
     let (mut embedder, cached) = build_embedder(&cfg.text, &cfg.data.path, &device)?;
     let text_id = embedder.identity().to_string();
+    let text_full_id = embedder.identity().id.clone();
+    let data_id = dataset.videos_digest();
 
     // Model, EMA, optimizer, diffusion.
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
@@ -211,6 +213,30 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 )
                 .map_err(|e| bad(e.to_string()))?;
                 saved.check_resume(&cfg, &opts.run)?;
+            }
+            // The loader position and the weights mean what they mean only on the same videos and the same
+            // text features: `data.path` may move (it is resumable), the data may not change.
+            if !st.dataset.is_empty() && st.dataset != data_id {
+                return Err(TrainError::ResumeMismatch {
+                    run: opts.run.clone(),
+                    what: format!(
+                        "data.path {} holds other videos than the run was trained on (videos digest {} here, {} in {}); point data.path at the run's dataset, or fine-tune from this run with avdc-finetune",
+                        cfg.data.path.display(),
+                        short(&data_id),
+                        short(&st.dataset),
+                        ck.info.path.display()
+                    ),
+                });
+            }
+            if !st.text_encoder_id.is_empty() && st.text_encoder_id != text_full_id {
+                return Err(TrainError::ResumeMismatch {
+                    run: opts.run.clone(),
+                    what: format!(
+                        "the text encoder is not the one the run was trained with ({text_id} here, {} in {}): its weights or tokenizer files changed",
+                        st.text_encoder,
+                        ck.info.path.display()
+                    ),
+                });
             }
             let file = |name: &str| {
                 ck.files.get(name).ok_or_else(|| TrainError::BadState {
@@ -280,6 +306,8 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             ema: ema.state(),
             config_hash: cfg.hash(),
             text_encoder: text_id.clone(),
+            text_encoder_id: text_full_id.clone(),
+            dataset: data_id.clone(),
             versions: state::versions(),
         };
         let files = [
@@ -447,4 +475,9 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         checkpoint,
         last_loss,
     })
+}
+
+/// The first 16 hex digits of a digest, for messages.
+fn short(digest: &str) -> &str {
+    &digest[..16.min(digest.len())]
 }

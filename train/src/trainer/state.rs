@@ -38,6 +38,14 @@ pub struct TrainState {
     pub config_hash: String,
     /// Identity of the text encoder (says "random" when it is not a pretrained encoder).
     pub text_encoder: String,
+    /// The text encoder's full id (sha256 over weights or recipe, tokenizer, padding rule, config); a resume
+    /// with another is refused. Empty in imported checkpoints and those of older versions (not checked).
+    #[serde(default)]
+    pub text_encoder_id: String,
+    /// [`avdc_datasets::Dataset::videos_digest`] of the training data; a resume whose `data.path` holds other
+    /// videos is refused. Empty in imported checkpoints and those of older versions (not checked).
+    #[serde(default)]
+    pub dataset: String,
     /// avdc and burn versions.
     pub versions: BTreeMap<String, String>,
 }
