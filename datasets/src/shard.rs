@@ -195,7 +195,8 @@ impl ShardSink {
     /// dense shard waited 20–25 ms in its final fsync with both CPUs idle, a tenth of the ingest and all serial.
     /// Why pieces of a write: the Arrow writer hands over a whole record batch (a video, ~1.6 MB of Meta-World
     /// frames) in one write; asked for only after it, the flush at close still covered the last video and took
-    /// ~4 ms, where pieces leave it the last quarter MB (measured in `avdc-ingest-bench`'s passthrough runs).
+    /// ~4 ms; with pieces, `strace -T` of a passthrough `--jobs 2` ingest shows the last background flush
+    /// ending ~1 ms after the last write and the fsync at close taking ~1 ms.
     fn request_sync(&mut self) {
         let handed = self.bytes - self.inner.buffer().len() as u64;
         if handed < self.flushed_to + SYNC_STEP {
