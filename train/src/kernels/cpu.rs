@@ -325,8 +325,13 @@ fn im2col_block(sh: &SpatialShape, xb: &[f32], (g0, g1): (usize, usize), cols: &
                         let irow = &plane[iy * sh.w..][..sh.w];
                         orow[..xlo].fill(0.0);
                         orow[xhi..].fill(0.0);
-                        for (ox, o) in orow.iter_mut().enumerate().take(xhi).skip(xlo) {
-                            *o = irow[ox * s + dx - p];
+                        // Input columns xlo·s + dx − p, then every s-th: no index arithmetic or bounds
+                        // check per element.
+                        if xlo < xhi {
+                            let taps = irow[xlo * s + dx - p..].iter().step_by(s);
+                            for (o, i) in orow[xlo..xhi].iter_mut().zip(taps) {
+                                *o = *i;
+                            }
                         }
                     }
                 }
@@ -409,9 +414,10 @@ fn col2im_block(sh: &SpatialShape, dcols: &[f32], (g0, g1): (usize, usize), dxb:
                             {
                                 *d += g;
                             }
-                        } else {
-                            for ox in xlo..xhi {
-                                irow[ox * s + dx - p] += orow[ox];
+                        } else if xlo < xhi {
+                            let taps = irow[xlo * s + dx - p..].iter_mut().step_by(s);
+                            for (d, g) in taps.zip(&orow[xlo..xhi]) {
+                                *d += g;
                             }
                         }
                     }
@@ -893,8 +899,9 @@ mod tests {
     }
 
     // Stride 1 with k = 3 and k = 5 (a kernel wider than the image: rows and columns only partly valid, and
-    // one-pixel planes), the cases of `shifted_rows`; stride 2 with k = 3 and 5; a pointwise conv.
-    const SHAPES: [SpatialShape; 7] = [
+    // one-pixel planes), the cases of `shifted_rows`; stride 2 with k = 3 and 5, and with k = 5 on a
+    // one-pixel-wide plane (taps with no valid column at all); a pointwise conv.
+    const SHAPES: [SpatialShape; 8] = [
         SpatialShape {
             b: 1,
             ci: 2,
@@ -961,6 +968,16 @@ mod tests {
             f: 2,
             h: 7,
             w: 7,
+            co: 2,
+            k: 5,
+            s: 2,
+        },
+        SpatialShape {
+            b: 1,
+            ci: 1,
+            f: 2,
+            h: 2,
+            w: 1,
             co: 2,
             k: 5,
             s: 2,
