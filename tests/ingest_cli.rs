@@ -568,8 +568,9 @@ fn verify_names_a_damaged_shard_and_an_undecodable_frame() {
     assert_eq!(r.code, 4, "{}{}", r.stdout, r.stderr);
     assert!(!r.stdout.contains("manifest says"), "{}", r.stdout);
     assert!(
-        r.stdout
-            .contains("video 3 (`metaworld_dataset/button-press/corner/000`) frame 5:"),
+        r.stdout.contains(
+            "shard-00000.arrow row 3: video 3 (`metaworld_dataset/button-press/corner/000`) frame 5:"
+        ),
         "{}",
         r.stdout
     );

@@ -215,18 +215,25 @@ impl Dataset {
                 }
             };
             let m = row.meta();
+            // The shard file and the row in it, so that a message names the file to look at.
+            let at = match self.locate(i) {
+                Ok((s, r)) => format!("{} row {r}", self.shards[s].path().display()),
+                Err(e) => e.to_string(),
+            };
             for t in 0..row.num_frames() {
                 match row.decode_frame(t) {
                     Ok(img) if (img.width(), img.height()) == (m.width, m.height) => {}
                     Ok(img) => problems.push(format!(
-                        "video {i} (`{}`) frame {t}: decoded {}x{}, row says {}x{}",
+                        "{at}: video {i} (`{}`) frame {t}: decoded {}x{}, row says {}x{}",
                         m.video_id,
                         img.width(),
                         img.height(),
                         m.width,
                         m.height
                     )),
-                    Err(e) => problems.push(format!("video {i} (`{}`) frame {t}: {e}", m.video_id)),
+                    Err(e) => {
+                        problems.push(format!("{at}: video {i} (`{}`) frame {t}: {e}", m.video_id))
+                    }
                 }
             }
         }
