@@ -75,6 +75,12 @@ fn bad_frames_and_folders_are_rejected_by_name() {
     // Unreadable folder: a sequence folder that is a symbolic link whose target is gone (tests run as root in
     // CI, where no permission bits make a folder unreadable; a dangling link does, for every user).
     std::os::unix::fs::symlink(tmp.path().join("gone"), mw.join("hammer/corner3/008")).unwrap();
+    // Hidden entries are not part of the dataset (AVDC's glob `*` skips them): an editor's dangling lock link
+    // and a notebook checkpoint folder with frames in it are neither rejects nor videos.
+    std::os::unix::fs::symlink("nowhere", mw.join("hammer/corner3/.#007")).unwrap();
+    let hidden = mw.join("hammer/corner3/.ipynb_checkpoints");
+    std::fs::create_dir_all(&hidden).unwrap();
+    std::fs::copy(mw.join("hammer/corner3/000/00.png"), hidden.join("00.png")).unwrap();
 
     let out = tmp.path().join("ds");
     let r = ingest(&root, &out, &[]);

@@ -46,9 +46,15 @@ type BrokenLink = (PathBuf, std::io::Error);
 /// [`subdirs`], and the entries that are symbolic links whose target cannot be read (dangling, a loop, no
 /// permission), each with the error: where the layout says every entry is a folder, such a link is a folder
 /// that cannot be read, not something to pass over in silence.
+///
+/// Hidden entries (`.name`) are neither: AVDC finds its folders with Python's `glob`, whose `*` does not match
+/// them, so `.ipynb_checkpoints`, `.git` or an editor's `.#lock` link are not part of the dataset.
 fn subdirs_and_broken(dir: &Path) -> Result<(Vec<PathBuf>, Vec<BrokenLink>), std::io::Error> {
     let (mut out, mut broken) = (Vec::new(), Vec::new());
     for e in std::fs::read_dir(dir)?.flatten() {
+        if e.file_name().as_encoded_bytes().starts_with(b".") {
+            continue;
+        }
         let p = e.path();
         match std::fs::metadata(&p) {
             Ok(m) if m.is_dir() => out.push(p),

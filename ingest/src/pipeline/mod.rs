@@ -536,6 +536,7 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             .thread_name(|i| format!("avdc-ingest-pool-{i}"))
             .build()
             .map_err(|e| IngestError::Usage(format!("--jobs {}: {e}", cfg.jobs)))?,
+        started: std::sync::Barrier::new(cfg.jobs),
     };
     let mut reporter = state::Reporter::new(total as u64, cfg.quiet);
     let frames_total = metas.iter().map(|m| m.num_frames as u64).sum();

@@ -7,6 +7,9 @@
 //! suspended under it on the same stack — is written: a deadlock. A broadcast job sits in its own thread's
 //! broadcast queue, which no other thread steals from, so each pool thread runs exactly one loop, at the bottom
 //! of its stack; all it can steal while waiting are other units' frame jobs, which never block and always finish.
+//! "At the bottom" needs one more rule: a thread looks for its broadcast job before it steals, but may have
+//! looked just before the broadcast arrived, then steal a frame job of a loop already running and, waiting inside
+//! that job, find its own loop there. So the loops start units only once all of them run (a barrier).
 //! The loops are therefore the only place that blocks on the window, and only between units. (The loops used
 //! to run on `jobs` threads of their own that handed each unit to the pool with `install`: every unit then
 //! cost two thread wake-ups, and on the 2-CPU VM the traced `--jobs 2` run lost 3–4 ms per pool thread in gaps
@@ -87,6 +90,8 @@ pub(super) struct Work<'a> {
     pub(super) window: usize,
     pub(super) reorder: Reorder,
     pub(super) pool: rayon::ThreadPool,
+    /// Every loop waits here until all `jobs` loops have started ([`Work::worker`]).
+    pub(super) started: std::sync::Barrier,
 }
 
 /// Locks `m`, taking the data of a poisoned lock as it is (a panic while holding it is reported on its own).
@@ -137,6 +142,9 @@ impl Work<'_> {
     /// Stops the workers (they finish the unit in hand, then leave).
     fn abort(&self) {
         self.reorder.abort.store(true, Ordering::SeqCst);
+        // Taking the lock the window waiters check the flag under: a loop that read the flag false is then
+        // either already waiting (and woken below) or will read it true, never asleep with the wake-up missed.
+        drop(lock(&self.reorder.taken));
         self.reorder.room.notify_all();
     }
 
@@ -183,6 +191,10 @@ impl Work<'_> {
     /// over the pool) and, once parked, writes it by [`Work::drain`].
     pub(super) fn worker(&self, sink: &Mutex<Sink>) {
         let _stop_all = AbortOnPanic(self);
+        // No unit (hence no frame job) before every pool thread runs its loop: a thread that had not yet taken
+        // its broadcast job could otherwise steal a frame job first, then find its loop while waiting inside
+        // that job's join, and run it on top of another loop's unflushed unit (module docs).
+        self.started.wait();
         let reorder = &self.reorder;
         loop {
             if reorder.abort.load(Ordering::Relaxed) {
