@@ -13,7 +13,7 @@
 //! The loops are therefore the only place that blocks on the window, and only between units. (The loops used
 //! to run on `jobs` threads of their own that handed each unit to the pool with `install`: every unit then
 //! cost two thread wake-ups, and on the 2-CPU VM the traced `--jobs 2` run lost 3–4 ms per pool thread in gaps
-//! between units, and reached 1.78× `--jobs 1`; now 1.88–1.92×.)
+//! between units, and reached 1.78× `--jobs 1`; now 1.83–1.92×, the barrier included.)
 //!
 //! Why there is no writer thread: the pool thread that parks a unit writes every parked unit that is next in
 //! order, unless another thread is writing (a `try_lock`, never a wait). A writer thread of its own was a third
