@@ -7,6 +7,7 @@
 //! (start-if-missing, refusing a changed shape key, finished runs, `--time-budget`), NaN stops, fine-tuning
 //! provenance, and the `describe` parameter counts of the paper presets.
 
+mod ingest_support;
 mod train_support;
 
 use std::path::Path;
@@ -364,20 +365,12 @@ fn resume_refuses_other_videos_and_a_changed_text_encoder() {
 
     // Other videos: the bundled ones at another size (same ids, other frame sizes).
     let other = tmp.path().join("other");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
-        .arg(root().join("data/metaworld-avdc-dense"))
-        .args([
-            "--out",
-            &p(&other),
-            "-q",
-            "--resize",
-            "32x32",
-            "--codec",
-            "raw",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", text(&o));
+    let o = ingest_support::ingest(
+        &root().join("data/metaworld-avdc-dense"),
+        &other,
+        &["--resize", "32x32", "--codec", "raw"],
+    );
+    assert_eq!(o.code, 0, "{}", o.stderr);
     let set_data = |d: &Path| format!("data.path={}", p(d));
     let o = run(
         "avdc-train",
@@ -393,11 +386,7 @@ fn resume_refuses_other_videos_and_a_changed_text_encoder() {
 
     // The same dataset, moved: resumes.
     let moved = tmp.path().join("moved");
-    std::fs::create_dir(&moved).unwrap();
-    for e in std::fs::read_dir(dataset()).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), moved.join(e.file_name())).unwrap();
-    }
+    ingest_support::copy_tree(&dataset(), &moved);
     expect_code(
         &run(
             "avdc-train",

@@ -72,12 +72,8 @@ fn stored_frames_states_and_actions_are_the_readers_exactly() {
     let mut loaded: HashMap<String, VideoRecord> = HashMap::new();
     let readers: [&dyn SourceReader; 2] = [&BridgeRawReader, &BridgeNumpyReader];
     for reader in readers {
-        let (units, rejects) = reader.discover(&sample());
-        assert!(rejects.is_empty(), "{rejects:?}");
-        for u in &units {
-            for v in reader.load(u).videos {
-                loaded.insert(v.video_id.clone(), v);
-            }
+        for l in bridge_common::load_all(reader, &sample()).1 {
+            loaded.extend(l.videos.into_iter().map(|v| (v.video_id.clone(), v)));
         }
     }
     let ds = Dataset::open(&out).unwrap();
