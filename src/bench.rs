@@ -6,10 +6,11 @@
 //! - `read+decode+resize`: the same plus the 128×128 bilinear resize and the raw copy (the re-encode limit);
 //! - `ingest passthrough` and `ingest --resize 128x128 --codec raw`, each with `--jobs 1` and `--jobs 2`;
 //!
-//! and the ratios the issue sets targets for (passthrough ≥ 0.8× read+decode, re-encode ≥ 0.8× its limit,
+//! and the ratios that have targets (`docs/benchmarks.md#targets`: passthrough ≥ 0.8× read+decode, re-encode ≥ 0.8×
+//! its limit,
 //! 2 jobs ≥ 1.8× one). `--repeat` rounds each run all seven once, interleaved; each figure is given as the best
 //! and the median over rounds, each ratio as best/best and as the median of the per-round ratios. Default input:
-//! `$AVDC_SHARED_DATA/metaworld-avdc-dense` (`../shared/data` beside the workspace when unset).
+//! `$AVDC_SHARED_DATA/metaworld-avdc-dense` (`testdata/data` in the workspace when unset).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -37,7 +38,7 @@ pub struct BenchArgs {
 fn default_dir() -> PathBuf {
     let base = std::env::var_os("AVDC_SHARED_DATA")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/data"));
     base.join("metaworld-avdc-dense")
 }
 

@@ -33,7 +33,7 @@ pub struct DemoArgs {
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
     /// Input demonstrations (AVDC Meta-World layout).
-    #[arg(long, default_value_os_t = bundled("data/metaworld-avdc-dense"))]
+    #[arg(long, default_value_os_t = bundled("testdata/data/metaworld-avdc-dense"))]
     pub data: PathBuf,
     /// Training preset.
     #[arg(long, default_value_os_t = bundled("configs/tiny-cpu.toml"))]

@@ -98,20 +98,26 @@ fn metaworld_avdc_is_pixel_exact_and_counted() {
     assert_eq!(r.code, 0, "{}", r.stderr);
     let stats: serde_json::Value =
         serde_json::from_str(&run(DATA, &[&"stats", &out, &"--json"], &[]).stdout).unwrap();
-    assert_eq!(stats["videos"], 66);
-    assert_eq!(stats["episodes"], 22);
-    assert_eq!(stats["frames"], 315);
-    let tasks = stats["tasks"].as_object().unwrap();
-    assert_eq!(tasks.len(), 11);
-    assert!(tasks.values().all(|v| v == 6), "{tasks:?}");
-    assert!(
-        tasks.contains_key("button press topdown") && tasks.contains_key("door open"),
-        "{tasks:?}"
-    );
+    // Expected counts from the fixture's own episodes.csv (one row per video): an episode is one (task, seed),
+    // the task text is the folder name with '-' -> ' ' (AVDC's convention).
+    let rows = csv_rows(&input.join("episodes.csv"));
+    let count = |key: &dyn Fn(&std::collections::BTreeMap<String, String>) -> String| {
+        let mut m = std::collections::BTreeMap::<String, usize>::new();
+        for r in &rows {
+            *m.entry(key(r)).or_default() += 1;
+        }
+        m
+    };
+    let episodes = count(&|r| format!("{}/{}", r["task"], r["seed"]));
+    let frames: usize = rows.iter().map(|r| r["frames"].parse::<usize>().unwrap()).sum();
+    assert_eq!(stats["videos"], rows.len());
+    assert_eq!(stats["episodes"], episodes.len());
+    assert_eq!(stats["frames"], frames);
     assert_eq!(
-        stats["cameras"],
-        serde_json::json!({"corner": 22, "corner2": 22, "corner3": 22})
+        stats["tasks"],
+        serde_json::json!(count(&|r| r["task"].replace('-', " ")))
     );
+    assert_eq!(stats["cameras"], serde_json::json!(count(&|r| r["camera"].clone())));
     // An unknown loader preset for `avdc-data bench` is a usage error (exit 2) naming the flag and the choices.
     let bad = run(
         DATA,

@@ -1,4 +1,4 @@
-//! The Meta-World preset on real data: `../shared/data/metaworld-avdc-dense` (11 videos, 290 frames of 320x240
+//! The Meta-World preset on real data: `testdata/data/metaworld-avdc-dense` (11 videos, 290 frames of 320x240
 //! PNG; `AVDC_SHARED_DATA` overrides the folder), written into `png` and `raw` shards.
 
 mod loader_support;

@@ -62,12 +62,8 @@ fn valid_images_of_each_colour_type_verify() {
         agree(bytes, what);
     }
     // A real source frame (Meta-World, 320x240 RGB PNG as the sample data holds them).
-    let data = std::env::var_os("AVDC_SHARED_DATA")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| {
-            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data")
-        });
-    let frame = data.join("metaworld-avdc-dense/metaworld_dataset/door-open/corner/000/00.png");
+    let frame =
+        avdc_testdata::data("metaworld-avdc-dense/metaworld_dataset/door-open/corner/000/00.png");
     let bytes = std::fs::read(&frame).unwrap_or_else(|e| panic!("{}: {e}", frame.display()));
     verify_decodes(&bytes).unwrap();
 }

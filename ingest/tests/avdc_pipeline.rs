@@ -14,18 +14,7 @@ use image::RgbImage;
 mod bridge_common;
 use bridge_common::copy_tree;
 
-fn shared_data(name: &str) -> PathBuf {
-    let base = std::env::var_os("AVDC_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"));
-    let p = base.join(name);
-    assert!(
-        p.exists(),
-        "fixture missing: {} (set AVDC_SHARED_DATA)",
-        p.display()
-    );
-    p
-}
+use avdc_testdata::data as shared_data;
 
 fn img(w: u32, h: u32, seed: u8) -> RgbImage {
     RgbImage::from_fn(w, h, |x, y| image::Rgb([x as u8 ^ seed, y as u8, seed]))

@@ -39,7 +39,9 @@ fn metaworld_avdc_action_pkls_hold_one_full_episode() {
         assert!(lists[0].iter().all(|a| a.len() == 4));
         checked += 1;
     }
-    assert_eq!(checked, 66, "11 tasks x 3 cameras x 2 seeds");
+    // One action.pkl per video row of the fixture's episodes.csv.
+    assert_eq!(checked, csv.lines().skip(1).filter(|l| !l.is_empty()).count());
+    assert!(checked > 0, "{}: no rows", root.display());
 }
 
 #[test]

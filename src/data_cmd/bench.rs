@@ -2,7 +2,7 @@
 //! `raw` shards, 1 and 2 decode threads, next to the decode-only limit and a plain memcpy of the bytes delivered.
 //!
 //! ```text
-//! avdc-data bench                                   # shards built from $AVDC_SHARED_DATA (default ../shared/data)
+//! avdc-data bench                                   # shards built from $AVDC_SHARED_DATA (default testdata/data)
 //! avdc-data bench --dataset DIR --preset metaworld|bridge
 //! options: --scale K (K times more batches per measurement), --only TEXT (only the runs whose label has TEXT)
 //! ```
@@ -58,7 +58,7 @@ pub struct BenchArgs {
     /// Only the runs whose label contains this text.
     #[arg(long)]
     pub only: Option<String>,
-    /// The shared data folder (default: $AVDC_SHARED_DATA, else ../shared/data beside the workspace).
+    /// The shared data folder (default: $AVDC_SHARED_DATA, else testdata/data in the workspace).
     #[arg(long)]
     pub shared_data: Option<PathBuf>,
 }
@@ -279,7 +279,7 @@ pub fn run(args: &BenchArgs) -> AnyResult<i32> {
             .shared_data
             .clone()
             .or_else(|| std::env::var_os("AVDC_SHARED_DATA").map(PathBuf::from))
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/data"));
         let tmp_dir = tempfile::tempdir().context("creating a temporary folder")?;
         let tmp = tmp_dir.path();
         let mwv = metaworld_videos(&shared.join("metaworld-avdc-dense"))?;

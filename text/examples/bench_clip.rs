@@ -5,7 +5,7 @@
 //! distinct text is encoded once per dataset and a step only copies rows.
 //!
 //! Run: `cargo run -p avdc-text --example bench_clip [-- ITERS]` (dev profile: our code at opt-level 1, burn at 2).
-//! Reads the CLIP tokenizer from `$AVDC_GOLDEN_DIR/clip-tokenizer/tokenizer.json` (default `../shared/golden`).
+//! Reads the CLIP tokenizer from `$AVDC_GOLDEN_DIR/clip-tokenizer/tokenizer.json` (default `testdata/golden`).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .unwrap_or(5);
     let golden = std::env::var_os("AVDC_GOLDEN_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/golden"));
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../testdata/golden"));
     let tok = golden.join("clip-tokenizer/tokenizer.json");
     let device = Device::default();
     let t0 = Instant::now();

@@ -94,13 +94,8 @@ pub fn standard(codec: Codec) -> (tempfile::TempDir, PathBuf) {
     (dir, path)
 }
 
-/// Where `shared/data` is: `AVDC_SHARED_DATA`, else `../shared/data` relative to the workspace root.
-pub fn shared_data() -> PathBuf {
-    match std::env::var_os("AVDC_SHARED_DATA") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"),
-    }
-}
+/// The demonstrations folder (`avdc_testdata::data_dir`: `testdata/data` unless `AVDC_SHARED_DATA` is set).
+pub use avdc_testdata::data_dir as shared_data;
 
 /// The videos of an AVDC Meta-World folder (`metaworld_dataset/<task>/<camera>/<seq>/<n>.png`, frames sorted
 /// numerically, task text = folder name with '-' → ' '), as records in `codec` (`png`: source bytes kept).

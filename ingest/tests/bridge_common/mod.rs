@@ -1,5 +1,5 @@
-//! Shared helpers of the Bridge raw/numpy reader tests: fixture paths (`AVDC_SHARED_DATA`, default
-//! `../shared/data` beside the workspace root), `episodes.csv` rows, and copying a trajectory into a temp tree.
+//! Shared helpers of the Bridge raw/numpy reader tests: the fixture path (`avdc_testdata`), `episodes.csv` rows,
+//! and copying a trajectory into a temp tree.
 //! `copy_tree` (editable copies of read-only fixtures) serves the other pipeline tests too.
 #![allow(dead_code)]
 
@@ -7,16 +7,12 @@ use std::path::{Path, PathBuf};
 
 use avdc_ingest::source::{Loaded, SourceReader, Unit};
 
-/// `$AVDC_SHARED_DATA/bridge-sample`, asserted to exist.
+/// The `bridge-sample` fixture folder, asserted to exist.
 pub fn sample() -> PathBuf {
-    let base = match std::env::var_os("AVDC_SHARED_DATA") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"),
-    };
-    let p = base.join("bridge-sample");
+    let p = avdc_testdata::data("bridge-sample");
     assert!(
         p.join("episodes.csv").is_file(),
-        "missing fixture {} (set AVDC_SHARED_DATA)",
+        "fixture incomplete: {} has no episodes.csv",
         p.display()
     );
     p

@@ -1,18 +1,13 @@
-//! Shared helpers of the RLDS tests: real Bridge JPEGs from `AVDC_SHARED_DATA/bridge-sample` and episodes
-//! built from them.
+//! Shared helpers of the RLDS tests: real Bridge JPEGs from the `bridge-sample` fixture and episodes built from
+//! them.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 
 use avdc_ingest::rlds::writer::{BridgeEpisode, black_jpeg};
 
-/// `AVDC_SHARED_DATA`, default `../shared/data` relative to the workspace root.
-pub fn shared_data() -> PathBuf {
-    match std::env::var_os("AVDC_SHARED_DATA") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data"),
-    }
-}
+/// The demonstrations folder (`testdata/data` unless `AVDC_SHARED_DATA` is set).
+pub use avdc_testdata::data_dir as shared_data;
 
 /// One row of `bridge-sample/episodes.csv`.
 pub struct SampleEpisode {
@@ -34,7 +29,7 @@ pub fn sample_episodes(n: usize) -> Vec<SampleEpisode> {
     let csv_path = root.join("episodes.csv");
     let csv = std::fs::read_to_string(&csv_path).unwrap_or_else(|e| {
         panic!(
-            "fixture missing: {} ({e}); set AVDC_SHARED_DATA",
+            "fixture missing: {} ({e})",
             csv_path.display()
         )
     });

@@ -172,18 +172,8 @@ pub fn write_dataset(dir: &Path, records: &[VideoRecord]) -> PathBuf {
     dir.to_path_buf()
 }
 
-/// `AVDC_SHARED_DATA` or `<workspace>/../shared/data`.
-pub fn shared_data() -> PathBuf {
-    std::env::var_os("AVDC_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("..")
-                .join("..")
-                .join("shared")
-                .join("data")
-        })
-}
+/// The demonstrations folder (`testdata/data` unless `AVDC_SHARED_DATA` is set).
+pub use avdc_testdata::data_dir as shared_data;
 
 /// Discovers and loads every unit of `root`, the videos, rejects and warnings of all units together.
 pub fn load_all(r: &dyn SourceReader, root: &Path) -> Loaded {

@@ -1,0 +1,54 @@
+//! Where the tests' fixtures are.
+//!
+//! The repository carries every fixture its tests read (`testdata/data`: real demonstrations; `testdata/golden`:
+//! outputs of the original PyTorch code and of HF transformers), so a fresh clone passes its tests with nothing
+//! beside it. `AVDC_SHARED_DATA` and `AVDC_GOLDEN_DIR` point the tests at another folder of the same layout
+//! instead, e.g. a larger fixture set made by the same generators.
+//!
+//! A missing fixture fails the test with its path: a test never skips silently.
+
+use std::path::{Path, PathBuf};
+
+/// The workspace root (the folder holding `testdata/`).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("testdata/ has a parent")
+        .to_path_buf()
+}
+
+fn dir(var: &str, default: &str) -> PathBuf {
+    match std::env::var_os(var) {
+        Some(v) if !v.is_empty() => PathBuf::from(v),
+        _ => Path::new(env!("CARGO_MANIFEST_DIR")).join(default),
+    }
+}
+
+/// The demonstrations folder: `$AVDC_SHARED_DATA`, else `testdata/data`.
+pub fn data_dir() -> PathBuf {
+    dir("AVDC_SHARED_DATA", "data")
+}
+
+/// The golden-outputs folder: `$AVDC_GOLDEN_DIR`, else `testdata/golden`.
+pub fn golden_dir() -> PathBuf {
+    dir("AVDC_GOLDEN_DIR", "golden")
+}
+
+/// `data_dir()/rel`, asserted to exist.
+pub fn data(rel: impl AsRef<Path>) -> PathBuf {
+    existing(data_dir().join(rel), "AVDC_SHARED_DATA")
+}
+
+/// `golden_dir()/rel`, asserted to exist.
+pub fn golden(rel: impl AsRef<Path>) -> PathBuf {
+    existing(golden_dir().join(rel), "AVDC_GOLDEN_DIR")
+}
+
+fn existing(p: PathBuf, var: &str) -> PathBuf {
+    assert!(
+        p.exists(),
+        "fixture missing: {} (the repository's copies are under testdata/; {var} points elsewhere)",
+        p.display()
+    );
+    p
+}
