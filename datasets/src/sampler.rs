@@ -1,7 +1,7 @@
 //! Frame samplers: which frames of a video make one training clip.
 //!
 //! Why a closed enum with formulas: the three AVDC training scripts each hard-code a different way of picking
-//! frames (`../shared/spec/avdc-reference.md` §2.1–2.3), and checkpoint parity depends on picking them exactly the
+//! frames (`docs/reference.md#frame-sampling`), and checkpoint parity depends on picking them exactly the
 //! same way. Each variant documents its formula; the loader only ever calls [`Sampler::indices`] with a start that
 //! [`Sampler::start`] chose, so the formulas live here and nowhere else.
 //!

@@ -4,7 +4,7 @@
 //! Why one function: AVDC preprocesses in three places (the training datasets, the inference code in
 //! `train_*.py`, and the evaluation scripts) with slightly different transform stacks, and its Meta-World
 //! inference crop (CenterCrop 128) only matches the non-augmented training crop by coincidence
-//! (`../shared/spec/avdc-reference.md` §2.1). Here a [`Preprocess`] preset describes the whole stack once, and
+//! (`docs/reference.md#transforms`). Here a [`Preprocess`] preset describes the whole stack once, and
 //! [`Preprocess::geometry`] decides the crop window of a clip; training asks for a random window
 //! ([`CropChoice::Random`]), evaluation and sampling for the centred one ([`CropChoice::Center`]), and both then
 //! run the same per-frame code ([`ClipGeometry::frame_to_chw`]).

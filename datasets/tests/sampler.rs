@@ -1,4 +1,4 @@
-//! The frame samplers against hand-computed index tables (formulas of `../shared/spec/avdc-reference.md` §2),
+//! The frame samplers against hand-computed index tables (formulas of `docs/reference.md#frame-sampling`),
 //! edge cases included: L = 1, L < T, s = L − 1.
 
 use avdc_datasets::sampler::{ItemIndex, Sampler, SamplerError, uniform_below};

@@ -1,5 +1,5 @@
 //! Benchmark (not a test): decode+ingest frames/s of a 1080p H.264 video against `ffmpeg -f null -` decoding the
-//! same file (issue #3's target: ≥ 0.7×).
+//! same file (target ≥ 0.7×, `docs/benchmarks.md#targets`).
 //!
 //! Run (dev profile, as the workspace builds everything):
 //! `cargo run -p avdc-ingest --features ffmpeg --example bench_video [-- VIDEO]`. Without an argument it writes a

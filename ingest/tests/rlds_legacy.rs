@@ -1,6 +1,7 @@
-//! The OXE / RT-X legacy "bridge" layout (tensorflow/datasets `robotics/dummy_data/bridge/1.0.0`, formats.md §2.4)
-//! read through the same generic code: one `steps/observation/image` view, `natural_language_instruction`,
-//! a nested action dict, a string `episode_id` at the top level and no `has_image` flags.
+//! The OXE / RT-X legacy "bridge" layout (tensorflow/datasets `robotics/dummy_data/bridge/1.0.0`,
+//! `docs/formats.md#oxe-legacy-bridge-schema`) read through the same generic code: one `steps/observation/image`
+//! view, `natural_language_instruction`, a nested action dict, a string `episode_id` at the top level and no
+//! `has_image` flags.
 
 mod rlds_common;
 

@@ -1,6 +1,6 @@
 //! CLIP's text transformer, as HF `transformers.CLIPTextModel` (Radford et al. 2021, "Learning Transferable
-//! Visual Models From Natural Language Supervision"), the frozen text encoder of AVDC (paper §3.1 and E.2; spec
-//! `avdc-reference.md` §4; original `flowdiffusion/train_mw.py` builds it with
+//! Visual Models From Natural Language Supervision"), the frozen text encoder of AVDC (paper §3.1 and E.2;
+//! `docs/reference.md#clip`; original `flowdiffusion/train_mw.py` builds it with
 //! `CLIPTextModel.from_pretrained("openai/clip-vit-base-patch32")`, `goal_diffusion.py:850-853` calls it).
 //!
 //! Follows `transformers/models/clip/modeling_clip.py` (4.34, AVDC's pin): `CLIPTextEmbeddings` (token + absolute

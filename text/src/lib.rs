@@ -1,7 +1,7 @@
 //! Frozen text encoders for task conditioning: CLIP's text transformer (the paper) and T5's encoder (ablation).
 //!
-//! AVDC conditions its video diffusion model on the `last_hidden_state` of a frozen CLIP ViT-B/32 text tower (spec
-//! `avdc-reference.md` §4): pad to the batch's longest text, pass the mask, keep every position (pads included) and
+//! AVDC conditions its video diffusion model on the `last_hidden_state` of a frozen CLIP ViT-B/32 text tower
+//! (`docs/reference.md#clip`): pad to the batch's longest text, pass the mask, keep every position (pads included) and
 //! hand `[B, L, 512]` to the Perceiver. This crate reproduces that in burn from the user's HF files, and adds what
 //! the original lacks: a cache so each distinct text is encoded once per dataset rather than at every step, and a
 //! seeded random-init encoder of the same architecture for machines without downloaded weights, whose identity

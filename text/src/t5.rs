@@ -1,6 +1,6 @@
 //! T5's encoder, as HF `transformers.T5EncoderModel` (Raffel et al. 2020, "Exploring the Limits of Transfer
-//! Learning with a Unified Text-to-Text Transformer"): the text encoder of AVDC's T5 ablation (paper E.2; spec
-//! `avdc-reference.md` §4 notes the original repository has no T5 code, `imagen.py:21` is commented out).
+//! Learning with a Unified Text-to-Text Transformer"): the text encoder of AVDC's T5 ablation (paper E.2;
+//! `docs/reference.md#t5`: the original repository has no T5 code, `imagen.py:21` is commented out).
 //!
 //! Follows `transformers/models/t5/modeling_t5.py` (4.34): `shared` embedding without scaling, `T5Block` =
 //! `T5LayerSelfAttention` (`x + attn(rmsnorm(x))`) and `T5LayerFF` (`x + ff(rmsnorm(x))`), attention without the

@@ -1,6 +1,6 @@
 //! The exponential moving average of the weights, exactly as `ema_pytorch` 0.2.3's `EMA` with AVDC's
 //! settings (`EMA(diffusion_model, beta=0.999, update_every=10)`: update_after_step 100, inv_gamma 1,
-//! power 2/3, min_value 0; spec §6).
+//! power 2/3, min_value 0; `docs/reference.md#ema`).
 //!
 //! Why exact: inference and the milestone samples use the EMA weights, and AVDC's warm-up is long
 //! (the decay reaches 0.999 only at step 31,731, half of a Meta-World run), so a port that used a

@@ -24,7 +24,7 @@ use crate::kernels::adam::StepConsts;
 use crate::model::NamedTensor;
 use crate::model::load::KeyPath;
 
-/// The optimizer settings; defaults are the original's (spec §6).
+/// The optimizer settings; defaults are the original's (`docs/reference.md#optimizer`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AdamConfig {

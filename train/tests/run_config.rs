@@ -12,7 +12,7 @@ fn preset(name: &str) -> PathBuf {
 
 #[test]
 fn every_preset_loads_and_is_consistent() {
-    // (preset, H, W, frames, batch, steps, save_every): spec §6 table and the tiny-cpu definition.
+    // (preset, H, W, frames, batch, steps, save_every): `docs/reference.md#trainer-constants` and #presets (tiny-cpu).
     let expect = [
         ("metaworld", 128, 128, 8, 16, 60_000, 2_500),
         ("ithor", 64, 64, 8, 32, 80_000, 5_000),
@@ -27,7 +27,7 @@ fn every_preset_loads_and_is_consistent() {
         assert_eq!(c.train.batch_size, b, "{name}");
         assert_eq!(c.train.steps, steps, "{name}");
         assert_eq!(c.train.save_every, save, "{name}");
-        // AVDC's Trainer constants (spec §6) unless the preset says otherwise.
+        // AVDC's Trainer constants (`docs/reference.md#trainer-constants`) unless the preset says otherwise.
         assert_eq!(c.train.betas, [0.9, 0.99], "{name}");
         assert_eq!(c.train.eps, 1e-8, "{name}");
         assert_eq!(c.train.grad_clip, Some(1.0), "{name}");

@@ -16,7 +16,7 @@ fn count(cfg: &UnetConfig) -> usize {
 
 #[test]
 fn paper_presets_have_the_original_parameter_counts() {
-    // spec §3.2: sum(p.numel() for p in UnetMW().unet.parameters()) etc.
+    // docs/reference.md#presets: sum(p.numel() for p in UnetMW().unet.parameters()) etc.
     assert_eq!(count(&UnetConfig::metaworld()), 201_087_649);
     assert_eq!(count(&UnetConfig::ithor()), 108_837_665);
     assert_eq!(count(&UnetConfig::bridge()), 165_638_177);
@@ -142,7 +142,7 @@ fn describe_reports_the_tree_and_serialises() {
             .find(|m| m.path == path)
             .unwrap_or_else(|| panic!("no module {path}"))
     };
-    // spec §3.2 MW breakdown: Perceiver 7.65M (7,649,024), task projection 0.26M, out 3.7k.
+    // docs/reference.md#presets, MW breakdown: Perceiver 7.65M (7,649,024), task projection 0.26M, out 3.7k.
     assert_eq!(node("task_attnpool.0").params, 7_649_024);
     assert_eq!(node("task_attnpool.0").kind, "PerceiverResampler");
     assert_eq!(node("task_attnpool.1").params, 512 * 512 + 512);

@@ -1,6 +1,6 @@
 //! Export an avdc dataset to LeRobot v3.0, so our datasets go back to LeRobot's tools.
 //!
-//! Why this layout: it is what lerobot ≥ 0.4 reads (`formats.md` §3.1). Episodes are our `episode_id`s in
+//! Why this layout: it is what lerobot ≥ 0.4 reads (`docs/formats.md#lerobot-v30`). Episodes are our `episode_id`s in
 //! dataset order; each camera of an episode is one of our videos (`camera` → feature
 //! `observation.images.<camera>`, kept as is when it already starts with `observation.images.`). Written:
 //! - `videos/{key}/chunk-XXX/file-YYY.mp4`: one mp4 per camera holding consecutive episodes, rolled over at

@@ -12,14 +12,14 @@
 //! that job, find its own loop there. So the loops start units only once all of them run (a barrier).
 //! The loops are therefore the only place that blocks on the window, and only between units. (The loops used
 //! to run on `jobs` threads of their own that handed each unit to the pool with `install`: every unit then
-//! cost two thread wake-ups, and on the 2-CPU VM the traced `--jobs 2` run lost 3–4 ms per pool thread in gaps
-//! between units, and reached 1.78× `--jobs 1`; now 1.83–1.92×, the barrier included.)
+//! cost two thread wake-ups and left each pool thread idle between units; the figures are in
+//! `docs/benchmarks.md#history-ingest`.)
 //!
 //! Why there is no writer thread: the pool thread that parks a unit writes every parked unit that is next in
 //! order, unless another thread is writing (a `try_lock`, never a wait). A writer thread of its own was a third
 //! runnable thread on two CPUs each time a unit arrived; the kernel then time-sliced two threads on one CPU
-//! while the other sat idle for up to 10 ms before it moved one (seen in `perf` timelines of `--jobs 2` on the
-//! 2-CPU VM), and passthrough `--jobs 2` reached only ~1.7× `--jobs 1`. Now exactly `jobs` threads run.
+//! while the other sat idle before it moved one (seen in `perf` timelines of `--jobs 2`; figures in
+//! `docs/benchmarks.md#history-ingest`). Now exactly `jobs` threads run.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

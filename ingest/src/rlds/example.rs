@@ -1,6 +1,7 @@
 //! A small protobuf decoder and encoder for `tf.train.Example`, the payload of every RLDS tfrecord record.
 //!
-//! Why hand-written: the schema is three nested messages (formats.md §2.2) and a generated-code dependency
+//! Why hand-written: the schema is three nested messages (`docs/formats.md#example-records`) and a generated-code
+//! dependency
 //! (prost + build script) would cost more than the decoder. The decoder never panics and never trusts a length:
 //! a varint longer than 10 bytes, a length past the end of its buffer or a wire type that does not fit the field
 //! is an error naming the byte offset.

@@ -2,8 +2,8 @@
 //!
 //! Why: a tfrecord Example is a flat bag of lists; only features.json says which key is an encoded image, which
 //! is text and how many values one step of a tensor has. Every RLDS dataset has its own schema (rail
-//! `bridge_dataset` 1.0.0 and the OXE legacy "bridge" already differ, formats.md §2.3–2.4), so the reader is
-//! driven by this file and assumes no fixed key set.
+//! `bridge_dataset` 1.0.0 and the OXE legacy "bridge" already differ, `docs/formats.md#rail-bridge-schema`
+//! and `#oxe-legacy-bridge-schema`), so the reader is driven by this file and assumes no fixed key set.
 //!
 //! TFDS flattens nested dicts with `/`, and a `Dataset`/`Sequence` (the RLDS `steps`) concatenates every step's
 //! value into one list, so `steps/observation/state` of shape (7,) arrives as `T*7` floats. Nodes are recognised

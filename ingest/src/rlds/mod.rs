@@ -6,7 +6,7 @@
 //! [`layout`]) because every RLDS dataset has its own keys. [`writer`] writes datasets byte-exact to the same
 //! spec, so tests (and users) can build shards without TensorFlow.
 //!
-//! Mapping (formats.md §2):
+//! Mapping (`docs/formats.md#rlds`):
 //! - discovery: every `*.tfrecord*` file whose folder holds a `features.json` or `dataset_info.json`, at any
 //!   depth below the root, sorted by relative path; one [`Unit`] per file. Symlinked folders are not followed
 //!   (a link cycle cannot hang discovery); a tfrecord file without metadata beside it is a reject.
@@ -21,7 +21,7 @@
 //!   warning);
 //! - states/actions: reshaped to `[T][dim]` with the per-step sizes from features.json;
 //! - fps: 5 Hz for Bridge (dataset named `bridge_dataset`, `bridge` or `bridge_orig`; Bridge control runs at
-//!   5 Hz, formats.md §1.1); unknown (`None`) otherwise, since TFDS metadata carries no frame rate;
+//!   5 Hz, `docs/formats.md#bridge-raw`); unknown (`None`) otherwise, since TFDS metadata carries no frame rate;
 //! - frames: passed through as [`avdc_datasets::Frame::Encoded`] (the stored JPEG/PNG bytes, never re-encoded).
 
 pub mod example;

@@ -1,6 +1,7 @@
 //! TFRecord framing: a streaming reader that checks both CRCs, and the matching writer.
 //!
-//! Why our own: the format is four fields per record (formats.md §2.1) and the only Rust crate for it pulls in
+//! Why our own: the format is four fields per record (`docs/formats.md#tfrecord-framing`) and the only Rust crate
+//! for it pulls in
 //! about a hundred build dependencies. Owning the loop also lets us check every CRC, name the record index and
 //! byte offset of a failure, and refuse a hostile length header *before* allocating for it.
 //!

@@ -1,5 +1,6 @@
 //! Writes TFDS/RLDS datasets: `features.json`, `dataset_info.json` and tfrecord shards, byte-exact to the
-//! framing of formats.md §2.1, with the rail `bridge_dataset` 1.0.0 schema (§2.3) or any features.json.
+//! framing of `docs/formats.md#tfrecord-framing`, with the rail `bridge_dataset` 1.0.0 schema
+//! (`docs/formats.md#rail-bridge-schema`) or any features.json.
 //!
 //! Why: no RLDS sample ships with the project and TensorFlow is not a dependency, so tests build their shards
 //! with this writer; it is public so users can build small fixtures too. Every file is written under a hidden

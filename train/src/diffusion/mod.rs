@@ -9,7 +9,8 @@
 //! is abstract ([`sampling::Denoiser`]), so the same code drives the toy models of the fixtures and
 //! the AVDC UNet.
 //!
-//! Tensor contract (spec §10): video `[B, 3F, H, W]` frame-major (channel `3f + c`); the data is in
+//! Tensor contract (`docs/reference.md#tensor-contract`): video `[B, 3F, H, W]` frame-major (channel `3f + c`); the
+//! data is in
 //! [0, 1] and the diffusion space is `x_start = 2x − 1` (only the target: `x_cond` `[B, 3, H, W]`
 //! stays in [0, 1]); text tokens `[B, L, D]`; timesteps are integers in `0..T`.
 
@@ -24,7 +25,7 @@ pub use schedule::{BUFFER_NAMES, Schedule, ScheduleBuffers, cosine_betas, ddim_t
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// The diffusion settings; the defaults are those of `train_mw.py` / `train_thor.py` /
-/// `train_bridge.py` (spec §5).
+/// `train_bridge.py` (`docs/reference.md#diffusion`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DiffusionConfig {

@@ -2,7 +2,8 @@
 //!
 //! Why: with burn tensor ops the optimizer made about ten passes over every parameter (each with a
 //! temporary), and reading the tensors out to host vectors and back cost four copies per parameter; with
-//! the norm's own passes that was 7% of a tiny-preset training step (perf, batch 2). Here the
+//! the norm's own passes that was a measurable share of a tiny-preset training step
+//! (`docs/benchmarks.md#history-the-model-on-the-cpu`). Here the
 //! parameter and both moments are updated in place and the gradient is only read.
 //!
 //! The arithmetic is torch's, operation for operation (see [`step_one`]); `crate::optim` keeps the

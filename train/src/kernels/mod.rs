@@ -3,10 +3,11 @@
 //!
 //! Why: on the flex CPU backend the factorized conv written with burn's generic ops (a
 //! `(1,k,k)` conv3d, then a matmul and shifted sums over frames) spent more time in layout copies
-//! than in arithmetic, forward and backward — the UNet's training step was 3–4× slower than
-//! PyTorch's on one thread. [`spatial_conv`] and [`temporal_conv`] run the same maths as
-//! im2col + gemm on contiguous memory ([`cpu`]) with a hand-written backward pass (the adjoint of
-//! the same index map), registered with burn's autodiff so gradients flow as for any burn op.
+//! than in arithmetic, forward and backward, so the UNet's training step was several times slower
+//! than PyTorch's on one thread (`docs/benchmarks.md#history-the-model-on-the-cpu`).
+//! [`spatial_conv`] and [`temporal_conv`] run the same maths as im2col + gemm on contiguous memory
+//! ([`cpu`]) with a hand-written backward pass (the adjoint of the same index map), registered with burn's
+//! autodiff so gradients flow as for any burn op.
 //! GroupNorm ([`norm`]: seven tensor-op passes and two kept intermediates per norm) and the
 //! optimizer step ([`adam`]: about ten passes and four copies per parameter) are fused for the
 //! same reason; the trait keeps its first name.

@@ -1,6 +1,6 @@
 //! The guided-diffusion `AttentionBlock` as AVDC uses it: spatial self-attention within each frame.
 //!
-//! Spec §3.3; original: `flowdiffusion/guided_diffusion/guided_diffusion/unet.py:263-309`
+//! `docs/reference.md#attention`; original: `flowdiffusion/guided_diffusion/guided_diffusion/unet.py:263-309`
 //! (`AttentionBlock`) and `QKVAttentionLegacy` (same file, `use_new_attention_order=False`).
 //!
 //! 1. `[B, C, F, H, W]` → `[(B·F), C, H·W]` (tokens are pixels, row-major `h·W + w`); there is no

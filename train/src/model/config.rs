@@ -1,7 +1,8 @@
 //! Model configuration: the UNet/Perceiver hyper-parameters and the paper's presets.
 //!
-//! Spec §3.2 (the `UnetMW`/`UnetThor`/`UnetBridge` constructors of `flowdiffusion/unet.py`, the
-//! paper's Table 4) and §4 (the Perceiver defaults of imagen-pytorch's `PerceiverResampler`).
+//! `docs/reference.md#presets` (the `UnetMW`/`UnetThor`/`UnetBridge` constructors of
+//! `flowdiffusion/unet.py`, the paper's Table 4) and `docs/reference.md#perceiver` (the Perceiver
+//! defaults of imagen-pytorch's `PerceiverResampler`).
 //! Fixed by the original and therefore not configurable: 3 output channels, dropout 0,
 //! `use_scale_shift_norm=False`, `resblock_updown=False`, `conv_resample=True`, `dims=3`,
 //! GroupNorm(32, eps 1e-5), legacy qkv order.

@@ -1,6 +1,7 @@
 //! The factorized "Conv3d" of AVDC: a per-frame 2D conv, then a per-pixel temporal 1D conv.
 //!
-//! Paper §3.2 / spec §3.3; original: `flowdiffusion/guided_diffusion/guided_diffusion/nn.py:30-87`
+//! Paper §3.2 / `docs/reference.md#factorized-conv`; original:
+//! `flowdiffusion/guided_diffusion/guided_diffusion/nn.py:30-87`
 //! (`conv_nd(3, …)` returns this module, not a real `nn.Conv3d`).
 //!
 //! - kernel k > 1: `spatial_conv` = Conv2d(c_in→c_out, k×k, padding k//2, spatial stride s) applied

@@ -1,6 +1,6 @@
 //! The Perceiver resampler that turns text tokens into the conditioning vector's 68 latents.
 //!
-//! Spec §4; original: imagen-pytorch `imagen.py` — `PerceiverResampler` (321-372),
+//! `docs/reference.md#perceiver`; original: imagen-pytorch `imagen.py` — `PerceiverResampler` (321-372),
 //! `PerceiverAttention` (254-319), `FeedForward` (1009-1017), `LayerNorm` (198-211), `l2norm`;
 //! built by AVDC's `UNetModel` as `task_attnpool = Sequential(PerceiverResampler(dim=D, depth=2),
 //! nn.Linear(D, 4·mc))` (guided_diffusion/unet.py). The text path:

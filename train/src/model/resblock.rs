@@ -1,7 +1,7 @@
 //! The guided-diffusion `ResBlock` with AVDC's factorized convs (no scale-shift, no up/down, no
 //! zero-init).
 //!
-//! Spec §3.3; original: `flowdiffusion/guided_diffusion/guided_diffusion/unet.py:148-260`.
+//! `docs/reference.md#resblock`; original: `flowdiffusion/guided_diffusion/guided_diffusion/unet.py:148-260`.
 //!
 //! ```text
 //! h   = in_layers(x)            GroupNorm32 → SiLU → conv3×3

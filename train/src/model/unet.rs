@@ -1,8 +1,8 @@
 //! AVDC's `UNetModel` (guided-diffusion with `dims=3`, task tokens through a Perceiver).
 //!
-//! Paper §3.2 / spec §3.2-§3.3, §4; original: `flowdiffusion/guided_diffusion/guided_diffusion/
-//! unet.py` — `UNetModel.__init__` (≈ 420-640) and `forward` (≈ 650-690), `Downsample`/`Upsample`
-//! (≈ 95-145), `timestep_embedding` (nn.py:171-189).
+//! Paper §3.2 / `docs/reference.md#unet-layout` (also `#presets`, `#text-conditioning`); original:
+//! `flowdiffusion/guided_diffusion/guided_diffusion/unet.py` — `UNetModel.__init__` (≈ 420-640) and
+//! `forward` (≈ 650-690), `Downsample`/`Upsample` (≈ 95-145), `timestep_embedding` (nn.py:171-189).
 //!
 //! Layout (the field names and indices are the state-dict keys):
 //! - `time_embed.{0,2}`: Linear(C0 → 4C0) → SiLU → Linear(4C0 → 4C0) on the sinusoid of integer t.

@@ -1,6 +1,7 @@
 //! The video-in/video-out wrapper around the UNet: first-frame conditioning and the frame layout.
 //!
-//! Spec §3.1; original: `flowdiffusion/unet.py:39-66` (`UnetMW.forward`; `UnetThor`/`UnetBridge`
+//! `docs/reference.md#first-frame-conditioning`; original: `flowdiffusion/unet.py:39-66` (`UnetMW.forward`;
+//! `UnetThor`/`UnetBridge`
 //! are identical apart from `__init__`). The diffusion code calls the network on
 //! `cat([x_t, x_cond], dim=1)`; the wrapper
 //! 1. splits off the last 3 channels as `x_cond` (in [0, 1], never normalised),

@@ -1,4 +1,4 @@
-//! `avdc-train bench`: the numbers issue-style performance targets are stated in — one training step
+//! `avdc-train bench`: the numbers performance targets are stated in (`docs/benchmarks.md#targets`) — one training step
 //! (forward + backward + clip + Adam + EMA), a DDIM sample, the process's peak RSS, and checkpoint save/load
 //! throughput — on random data of a preset's shapes, so no dataset or text encoder is involved.
 //!

@@ -142,7 +142,7 @@ fn default_random_heads() -> usize {
     8
 }
 
-/// The optimisation section (AVDC's Trainer constants are the defaults, spec §6).
+/// The optimisation section (AVDC's Trainer constants are the defaults, `docs/reference.md#trainer-constants`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {

@@ -1,7 +1,8 @@
 //! `--device`: which burn backend runs the model, chosen at run time (burn 0.22's `Device`).
 //!
-//! `cpu` (alias `flex`) is burn's pure-Rust `flex` CPU backend, the default: measured 34× faster per training
-//! step than `ndarray` on this model's building blocks. GPU backends exist only when the crate was built with
+//! `cpu` (alias `flex`) is burn's pure-Rust `flex` CPU backend, the default: much faster per training step
+//! than `ndarray` on this model's building blocks (`docs/benchmarks.md#history-the-model-on-the-cpu`). GPU backends
+//! exist only when the crate was built with
 //! the matching cargo feature (`vulkan`, `wgpu`, `cuda`); asking for one that was not compiled in is an error
 //! that says which feature to build with.
 
