@@ -4,6 +4,10 @@
 //! [`RunLock`]. The kernel releases it when the holder dies, however it dies, so a lock left by a `kill -9` is
 //! simply taken over by the next start; the file's content only says who holds it, for the error message.
 //! Network file systems without `flock` support are not supported for run folders.
+//!
+//! A lock file is created only inside a folder the tool owns ([`owns_folder`]): one that does not exist yet (it
+//! is created), an empty one, or one that already holds a run's files. Why: `--run ~/data` by mistake must not
+//! leave a `lock` (and `checkpoints/`) in a folder that belongs to something else.
 
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
@@ -45,6 +49,16 @@ pub enum LockError {
         /// What the lock file says about its holder (best effort).
         holder: String,
     },
+    /// The folder exists and is not one the tool owns (see [`owns_folder`]); nothing was created in it.
+    #[error(
+        "{path} exists and is not a run folder (it is not empty and holds none of {markers}): choose a new folder, or the run folder you meant"
+    )]
+    NotOwned {
+        /// The folder.
+        path: PathBuf,
+        /// The files that would mark it as the tool's own, for the message.
+        markers: String,
+    },
     /// The lock file could not be opened or written.
     #[error("cannot use lock file {path}: {source}")]
     Io {
@@ -69,11 +83,30 @@ fn host_name() -> String {
         .unwrap_or_else(|_| "unknown-host".to_string())
 }
 
+/// Names whose presence marks a folder as a run folder (or an ablation's output folder) of ours.
+pub const RUN_MARKERS: &[&str] = &["lock", "config.toml", "checkpoints"];
+
+/// Whether the tool owns `dir`: it does not exist, is an empty folder, or holds one of `markers`.
+pub fn owns_folder(dir: &Path, markers: &[&str]) -> bool {
+    match std::fs::read_dir(dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => true,
+        Err(_) => false,
+        Ok(mut entries) => entries.next().is_none() || markers.iter().any(|m| dir.join(m).exists()),
+    }
+}
+
 impl RunLock {
     /// Takes the lock `run_dir/lock`, creating `run_dir` if needed. Fails at once (no waiting) with
-    /// [`LockError::Held`] if another live process holds it.
+    /// [`LockError::Held`] if another live process holds it, and with [`LockError::NotOwned`] (creating nothing)
+    /// if `run_dir` is a non-empty folder that holds none of [`RUN_MARKERS`].
     pub fn acquire(run_dir: &Path, command: &str) -> Result<RunLock, LockError> {
         let path = run_dir.join("lock");
+        if !owns_folder(run_dir, RUN_MARKERS) {
+            return Err(LockError::NotOwned {
+                path: run_dir.to_path_buf(),
+                markers: RUN_MARKERS.join(", "),
+            });
+        }
         let io = |source| LockError::Io {
             path: path.clone(),
             source,

@@ -356,8 +356,12 @@ fn fault_point(files_written: usize) {
     }
 }
 
-/// Reads and verifies one checkpoint folder anywhere on disk: `state.json` parses and every file it lists has
-/// the recorded size and sha256.
+/// Reads and verifies one checkpoint folder anywhere on disk: `state.json` parses, every file it lists has
+/// the recorded size and sha256, and every `*.safetensors` file is structurally sound (see [`check_safetensors`]).
+///
+/// Why the structure too: a checksum only says the bytes are the ones that were written. A file written broken
+/// (a bug, a bad RAM bit before hashing, a hand-edited `state.json`) matches its checksum and would stop every
+/// resume; treated as damage, the store falls back to the previous checkpoint and says so.
 pub fn verify_folder(dir: &Path) -> Result<LoadedCheckpoint, StoreError> {
     let damaged = |reason: String| StoreError::Damaged {
         path: dir.to_path_buf(),
@@ -391,6 +395,9 @@ pub fn verify_folder(dir: &Path) -> Result<LoadedCheckpoint, StoreError> {
                 entry.sha256
             )));
         }
+        if name.ends_with(".safetensors") {
+            check_safetensors(&bytes).map_err(|reason| damaged(format!("{name}: {reason}")))?;
+        }
         files.insert(name.clone(), bytes);
     }
     Ok(LoadedCheckpoint {
@@ -402,4 +409,13 @@ pub fn verify_folder(dir: &Path) -> Result<LoadedCheckpoint, StoreError> {
         state: sf.state,
         skipped: Vec::new(),
     })
+}
+
+/// Checks that `bytes` is a structurally sound safetensors file: an 8-byte header length that fits the file, a
+/// JSON header of tensors whose dtype, shape and data offsets fit the data section (the `safetensors` crate's own
+/// validation; it borrows the bytes, nothing is copied). Returns what is wrong.
+pub fn check_safetensors(bytes: &[u8]) -> Result<(), String> {
+    safetensors::SafeTensors::deserialize(bytes)
+        .map(|_| ())
+        .map_err(|e| format!("not a valid safetensors file: {e}"))
 }

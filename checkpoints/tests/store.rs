@@ -90,6 +90,42 @@ fn damaged_newest_falls_back_to_previous_valid() {
     assert_eq!(store.load_latest().unwrap().unwrap().info.step, 2);
 }
 
+/// A safetensors file whose header is broken but whose checksum in `state.json` was made to match (written
+/// broken, or a hand-edited state.json) is damage like any other: the store falls back and says why.
+#[test]
+fn broken_safetensors_header_with_matching_checksum_falls_back() {
+    use sha2::{Digest, Sha256};
+
+    let dir = tempfile::tempdir().unwrap();
+    let store = CheckpointStore::open(dir.path()).unwrap();
+    save(&store, 1);
+    save(&store, 2);
+    let ck = store.dir().join("0000000002");
+    let victim = ck.join("ema.safetensors");
+    let mut bytes = std::fs::read(&victim).unwrap();
+    // The header length now runs past the end of the file.
+    let too_long = bytes.len() as u64 * 2;
+    bytes[..8].copy_from_slice(&too_long.to_le_bytes());
+    std::fs::write(&victim, &bytes).unwrap();
+    let sp = ck.join("state.json");
+    let mut state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&sp).unwrap()).unwrap();
+    state["files"]["ema.safetensors"]["sha256"] = hex::encode(Sha256::digest(&bytes)).into();
+    std::fs::write(&sp, serde_json::to_vec_pretty(&state).unwrap()).unwrap();
+
+    let l = store.load_latest().unwrap().unwrap();
+    assert_eq!(l.info.step, 1);
+    assert_eq!(l.skipped.len(), 1, "{:?}", l.skipped);
+    assert_eq!(l.skipped[0].0, ck);
+    assert!(
+        l.skipped[0].1.contains("ema.safetensors")
+            && l.skipped[0].1.contains("not a valid safetensors"),
+        "{}",
+        l.skipped[0].1
+    );
+    assert!(avdc_checkpoints::store::verify_folder(&ck).is_err());
+}
+
 #[test]
 fn retention_keeps_last_k_and_every_mth() {
     let dir = tempfile::tempdir().unwrap();
@@ -135,6 +171,36 @@ fn second_lock_on_same_run_is_refused_and_released_on_drop() {
 
 /// Child mode of the crash test: when `AVDC_CKPT_CHILD_DIR` is set this "test" saves a checkpoint at step 2,
 /// and the fault hook aborts the process after the first file. It does nothing in a normal test run.
+/// A lock is created only in a folder the tool owns: a non-empty folder without a run's files is refused and
+/// left exactly as it was; a new, an empty and an existing run folder are taken.
+#[test]
+fn a_lock_is_never_created_in_a_foreign_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let foreign = dir.path().join("photos");
+    std::fs::create_dir(&foreign).unwrap();
+    std::fs::write(foreign.join("holiday.jpg"), b"not ours").unwrap();
+    match RunLock::acquire(&foreign, "test") {
+        Err(e @ LockError::NotOwned { .. }) => {
+            assert!(e.to_string().contains("photos"), "{e}");
+            assert!(e.to_string().contains("not a run folder"), "{e}");
+        }
+        other => panic!("expected NotOwned, got {other:?}"),
+    }
+    let names: Vec<_> = std::fs::read_dir(&foreign)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, vec![std::ffi::OsString::from("holiday.jpg")]);
+
+    drop(RunLock::acquire(&dir.path().join("new"), "test").unwrap());
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    drop(RunLock::acquire(&empty, "test").unwrap());
+    // `empty` now holds a lock file: it is a run folder of ours.
+    std::fs::write(empty.join("metrics.csv"), b"step\n").unwrap();
+    drop(RunLock::acquire(&empty, "test").unwrap());
+}
+
 #[test]
 fn crash_child() {
     if let Ok(d) = std::env::var("AVDC_CKPT_CHILD_DIR") {
