@@ -24,6 +24,18 @@ fn clip(seed: u64) -> FrozenTextEncoder {
     .unwrap()
 }
 
+/// The CLIP tokenizer of the golden folder, truncating at the small encoder's positions (CLIP's 77).
+fn clip_tokens(list: &[String]) -> avdc_text::TokenBatch {
+    avdc_text::TextTokenizer::from_file(
+        &fixture("clip-tokenizer/tokenizer.json"),
+        TokenizerOptions::clip()
+            .with_max_length(ClipTextConfig::small(32, 2, 4).max_position_embeddings),
+    )
+    .unwrap()
+    .encode(list)
+    .unwrap()
+}
+
 fn texts(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| s.to_string()).collect()
 }
@@ -41,12 +53,15 @@ fn random_init_clip_is_labelled_and_seeded() {
     );
     assert!(id.provenance.contains("(NOT pretrained CLIP)"));
     assert!(id.to_string().contains("NOT pretrained CLIP"));
-    assert_eq!((id.dim, id.max_length), (32, 77));
+    // max_length = the config's positions (CLIP's context length, 77).
+    let positions = ClipTextConfig::small(32, 2, 4).max_position_embeddings;
+    assert_eq!((id.dim, id.max_length), (32, positions));
 
     let t = texts(&["door open", "put banana in pot or pan"]);
     let out_a = a.encode(&t).unwrap();
     assert_eq!(out_a.identity, *id);
-    assert_eq!(dims(&out_a.hidden), vec![2, 8, 32]);
+    // L = the batch's longest tokenization by the fixture's tokenizer (8 with the CLIP BPE).
+    assert_eq!(dims(&out_a.hidden), vec![2, clip_tokens(&t).seq_len(), 32]);
     let b = clip(3);
     assert_eq!(b.identity(), id);
     assert_eq!(
@@ -92,10 +107,17 @@ fn cache_roundtrip_matches_batch_longest_encoding() {
     let cache = TextCache::open(&path, enc.identity()).unwrap();
     assert_eq!(cache.len(), 4, "distinct texts only");
     assert_eq!(cache.texts()[0], "door open");
+    // Cached rows are padded to the encoder's positions (77); num_tokens is the text's real length (4 with the
+    // CLIP BPE: bos, door, open, eos).
     let e = cache.get("door open").unwrap();
+    let positions = enc.identity().max_length;
     assert_eq!(
         (e.input_ids.len(), e.hidden.len(), e.num_tokens),
-        (77, 77 * 32, 4)
+        (
+            positions,
+            positions * 32,
+            clip_tokens(&texts(&["door open"])).lengths()[0]
+        )
     );
 
     // A training batch with duplicates and one text that is not cached ("Toaster").
@@ -194,8 +216,12 @@ fn cache_with_a_foreign_schema_is_refused() {
 
 #[test]
 fn t5_random_encoder_through_the_cache() {
+    // The vocabulary of the fixture's T5 (config.json vocab_size), so that its tokenizer fits.
+    let vocab_size = T5Config::from_json_file(&fixture("t5-tiny/config.json"))
+        .unwrap()
+        .vocab_size;
     let cfg = T5Config {
-        vocab_size: 1000,
+        vocab_size,
         d_model: 32,
         d_kv: 8,
         d_ff: 64,

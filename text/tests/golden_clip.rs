@@ -39,12 +39,16 @@ fn output(name: &str) -> Loaded {
 
 #[test]
 fn golden_clip_config_parses_as_hf() {
-    // config.json: vocab 1000, hidden 64, intermediate 128, 2 layers, 4 heads, 77 positions, quick_gelu, eps 1e-5,
-    // bos 998, eos 999; 136,000 parameters (meta.json num_params).
+    // Every field we read equals config.json's own value (HF CLIPTextConfig keys), and the weights agree with it:
+    // token_embedding [vocab_size, hidden_size], position_embedding [max_position_embeddings, hidden_size],
+    // fc1 [intermediate_size, hidden_size], one `layers.N` per hidden layer; the parameter count is meta.json
+    // num_params.
     let cfg = config();
+    let raw = read_json("clip-tiny/config.json");
+    let u = |k: &str| json_usize(&raw[k], &format!("config.json {k}"));
     assert_eq!(
         (cfg.vocab_size, cfg.hidden_size, cfg.intermediate_size),
-        (1000, 64, 128)
+        (u("vocab_size"), u("hidden_size"), u("intermediate_size"))
     );
     assert_eq!(
         (
@@ -52,27 +56,73 @@ fn golden_clip_config_parses_as_hf() {
             cfg.num_attention_heads,
             cfg.max_position_embeddings
         ),
-        (2, 4, 77)
+        (
+            u("num_hidden_layers"),
+            u("num_attention_heads"),
+            u("max_position_embeddings")
+        )
     );
     assert_eq!(
         (cfg.hidden_act.as_str(), cfg.layer_norm_eps),
-        ("quick_gelu", 1e-5)
+        (
+            raw["hidden_act"].as_str().expect("config.json hidden_act"),
+            raw["layer_norm_eps"]
+                .as_f64()
+                .expect("config.json layer_norm_eps")
+        )
     );
     assert_eq!(
-        (cfg.bos_token_id, cfg.eos_token_id, cfg.pad_token_id),
-        (998, 999, 999)
+        (
+            cfg.bos_token_id as usize,
+            cfg.eos_token_id as usize,
+            cfg.pad_token_id as usize
+        ),
+        (u("bos_token_id"), u("eos_token_id"), u("pad_token_id"))
+    );
+    let w = listing("clip-tiny/weights.safetensors");
+    let shape = |n: &str| {
+        w.iter()
+            .find(|(k, _)| k == n)
+            .unwrap_or_else(|| panic!("weights.safetensors: no {n}"))
+            .1
+            .clone()
+    };
+    let e = "text_model.embeddings";
+    assert_eq!(
+        shape(&format!("{e}.token_embedding.weight")),
+        [cfg.vocab_size, cfg.hidden_size]
+    );
+    assert_eq!(
+        shape(&format!("{e}.position_embedding.weight")),
+        [cfg.max_position_embeddings, cfg.hidden_size]
+    );
+    let last = cfg.num_hidden_layers - 1;
+    assert_eq!(
+        shape(&format!("text_model.encoder.layers.{last}.mlp.fc1.weight")),
+        [cfg.intermediate_size, cfg.hidden_size]
+    );
+    let layer = format!("text_model.encoder.layers.{}.", cfg.num_hidden_layers);
+    assert!(
+        !w.iter().any(|(k, _)| k.starts_with(&layer)),
+        "weights.safetensors has more layers than config.json"
     );
     let meta = read_json("clip-tiny/meta.json");
     assert_eq!(
         cfg.num_params() as u64,
         meta["num_params"].as_u64().unwrap()
     );
+    let stored: usize = w.iter().map(|(_, s)| s.iter().product::<usize>()).sum();
+    assert_eq!(
+        cfg.num_params(),
+        stored,
+        "parameters in weights.safetensors"
+    );
 }
 
 #[test]
 fn golden_clip_last_hidden_state_and_pooler() {
-    // out = CLIPTextModel(input_ids, attention_mask=attention_mask); last_hidden_state [3,12,64],
-    // pooler_output = last_hidden_state[arange(B), eos_index] with eos_index = first position == eos_token_id (999).
+    // out = CLIPTextModel(input_ids, attention_mask=attention_mask); last_hidden_state [B,L,D],
+    // pooler_output = last_hidden_state[arange(B), eos_index] with eos_index = first position == eos_token_id.
     let m = model(config());
     let out = m.forward(&inputs("input_ids", "attention_mask")).unwrap();
     let want = output("last_hidden_state");
@@ -119,8 +169,9 @@ fn golden_clip_legacy_eos_rule_gives_the_same_pooling() {
 
 #[test]
 fn golden_clip_pad77_and_faithful_precompute() {
-    // out77 = CLIPTextModel(input_ids_pad77, attention_mask_pad77).last_hidden_state [3,77,64].
-    // README: out77[:, :12] equals the batch-longest output up to 1.2e-6, which is what makes the offline
+    // out77 = CLIPTextModel(input_ids_pad77, attention_mask_pad77).last_hidden_state [B,77,D] (77: CLIP's
+    // context length, at most config.json max_position_embeddings; B, L, D and the width are read from the tensors).
+    // README: out77[:, :L] equals the batch-longest output up to 1.2e-6, which is what makes the offline
     // "encode padded to 77 once, slice to the batch max L" cache exact.
     let m = model(config());
     let out77 = m
@@ -137,8 +188,13 @@ fn golden_clip_pad77_and_faithful_precompute() {
         .forward(&inputs("input_ids", "attention_mask"))
         .unwrap()
         .last_hidden_state;
-    let l = longest.dims()[1];
-    let sliced = out77.slice([0..3, 0..l]);
+    let [b, l, _] = longest.dims();
+    let width = out77.dims()[1];
+    assert!(
+        width >= l && width <= config().max_position_embeddings,
+        "pad-77 width {width}: at least the batch-longest {l}, at most max_position_embeddings"
+    );
+    let sliced = out77.slice([0..b, 0..l]);
     let d_self = max_abs_diff(&to_vec(sliced.clone()), &to_vec(longest));
     eprintln!("pad-77 slice vs batch-longest (ours) max abs diff: {d_self:e}");
     assert!(
@@ -184,12 +240,16 @@ fn golden_clip_missing_and_misshaped_weights_are_named() {
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let dir = tempfile::tempdir().unwrap();
 
-    // Drop one key.
-    let dropped = "text_model.encoder.layers.1.mlp.fc1.weight";
+    // Drop one key (fc1 of the last layer).
+    let cfg = config();
+    let dropped = format!(
+        "text_model.encoder.layers.{}.mlp.fc1.weight",
+        cfg.num_hidden_layers - 1
+    );
     let kept: Vec<(String, safetensors::tensor::TensorView)> = st
         .tensors()
         .into_iter()
-        .filter(|(n, _)| n != dropped)
+        .filter(|(n, _)| *n != dropped)
         .collect();
     let path = dir.path().join("missing.safetensors");
     safetensors::serialize_to_file(kept, None, &path).unwrap();
@@ -202,7 +262,7 @@ fn golden_clip_missing_and_misshaped_weights_are_named() {
     // A config wider than the checkpoint: the first tensor with the wrong shape is named with both shapes.
     let mut src = SafetensorsSource::open(&fixture("clip-tiny/weights.safetensors")).unwrap();
     let wide = ClipTextConfig {
-        hidden_size: 128,
+        hidden_size: 2 * cfg.hidden_size,
         ..config()
     };
     match ClipTextModel::from_source(wide, &mut src, &Device::default()) {
@@ -213,7 +273,13 @@ fn golden_clip_missing_and_misshaped_weights_are_named() {
             ..
         }) => {
             assert_eq!(name, "text_model.embeddings.token_embedding.weight");
-            assert_eq!((expected, found), (vec![1000, 128], vec![1000, 64]));
+            assert_eq!(
+                (expected, found),
+                (
+                    vec![cfg.vocab_size, 2 * cfg.hidden_size],
+                    vec![cfg.vocab_size, cfg.hidden_size]
+                )
+            );
         }
         other => panic!("expected TensorShape, got {other:?}"),
     }

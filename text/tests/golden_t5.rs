@@ -39,28 +39,94 @@ fn output(name: &str) -> Loaded {
 
 #[test]
 fn golden_t5_config_is_relu_t5_base_family() {
-    // config.json: d_model 64, d_kv 16, 4 heads, 2 layers, d_ff 128, relu, 32 buckets, max distance 128, eps 1e-6.
+    // Every field we read equals config.json's own value (HF T5Config keys); the feed-forward we derive from
+    // `feed_forward_proj` is the (dense_act_fn, is_gated_act) pair HF wrote next to it (the shipped set: relu,
+    // not gated, i.e. the t5-base family). The weights agree: shared [vocab_size, d_model], q
+    // [num_heads·d_kv, d_model], wi [d_ff, d_model], relative_attention_bias [num_buckets, num_heads] in block 0,
+    // one block per layer.
     let cfg = config();
+    let raw = read_json("t5-tiny/config.json");
+    let u = |k: &str| json_usize(&raw[k], &format!("config.json {k}"));
     assert_eq!(
         (
+            cfg.vocab_size,
             cfg.d_model,
             cfg.d_kv,
             cfg.num_heads,
             cfg.num_layers,
             cfg.d_ff
         ),
-        (64, 16, 4, 2, 128)
-    );
-    assert_eq!(
-        cfg.feed_forward().unwrap(),
-        (avdc_text::Activation::Relu, false)
+        (
+            u("vocab_size"),
+            u("d_model"),
+            u("d_kv"),
+            u("num_heads"),
+            u("num_layers"),
+            u("d_ff")
+        )
     );
     assert_eq!(
         (
             cfg.relative_attention_num_buckets,
             cfg.relative_attention_max_distance
         ),
-        (32, 128)
+        (
+            u("relative_attention_num_buckets"),
+            u("relative_attention_max_distance")
+        )
+    );
+    assert_eq!(
+        cfg.layer_norm_epsilon,
+        raw["layer_norm_epsilon"]
+            .as_f64()
+            .expect("layer_norm_epsilon")
+    );
+    assert_eq!(
+        (cfg.pad_token_id as usize, cfg.eos_token_id as usize),
+        (u("pad_token_id"), u("eos_token_id"))
+    );
+    assert_eq!(
+        cfg.feed_forward_proj,
+        raw["feed_forward_proj"]
+            .as_str()
+            .expect("feed_forward_proj")
+    );
+    let act = raw["dense_act_fn"].as_str().expect("dense_act_fn");
+    assert_eq!(
+        cfg.feed_forward().unwrap(),
+        (
+            avdc_text::Activation::from_hf(act)
+                .unwrap_or_else(|| panic!("config.json dense_act_fn {act:?}")),
+            raw["is_gated_act"].as_bool().expect("is_gated_act")
+        )
+    );
+    let w = listing("t5-tiny/weights.safetensors");
+    let shape = |n: &str| {
+        w.iter()
+            .find(|(k, _)| k == n)
+            .unwrap_or_else(|| panic!("weights.safetensors: no {n}"))
+            .1
+            .clone()
+    };
+    assert_eq!(shape("shared.weight"), [cfg.vocab_size, cfg.d_model]);
+    let last = format!("encoder.block.{}.layer.", cfg.num_layers - 1);
+    assert_eq!(
+        shape(&format!("{last}0.SelfAttention.q.weight")),
+        [cfg.num_heads * cfg.d_kv, cfg.d_model]
+    );
+    let wi = w
+        .iter()
+        .find(|(k, _)| k.starts_with(&format!("{last}1.DenseReluDense.wi")))
+        .unwrap_or_else(|| panic!("weights.safetensors: no {last}1.DenseReluDense.wi*"));
+    assert_eq!(wi.1, [cfg.d_ff, cfg.d_model], "{}", wi.0);
+    assert_eq!(
+        shape("encoder.block.0.layer.0.SelfAttention.relative_attention_bias.weight"),
+        [cfg.relative_attention_num_buckets, cfg.num_heads]
+    );
+    let beyond = format!("encoder.block.{}.", cfg.num_layers);
+    assert!(
+        !w.iter().any(|(k, _)| k.starts_with(&beyond)),
+        "weights.safetensors has more blocks than config.json"
     );
     // v1.1 parsing: "gated-gelu" → gelu_new (tanh) gated, as HF T5Config does.
     let v11 = T5Config::t5_v1_1_base();
@@ -72,7 +138,7 @@ fn golden_t5_config_is_relu_t5_base_family() {
 
 #[test]
 fn golden_t5_position_bias_layer0() {
-    // position_bias_layer0 = block[0].layer[0].SelfAttention.compute_bias(L, L)[0]  -> [4, 8, 8], no mask.
+    // position_bias_layer0 = block[0].layer[0].SelfAttention.compute_bias(L, L)[0]  -> [heads, L, L], no mask.
     let want = output("position_bias_layer0");
     let got = model().position_bias(want.shape[1]);
     assert_eq!(dims(&got)[1..], want.shape[..]);
@@ -83,7 +149,7 @@ fn golden_t5_position_bias_layer0() {
 
 #[test]
 fn golden_t5_last_hidden_state() {
-    // T5EncoderModel(input_ids, attention_mask).last_hidden_state [5, 8, 64].
+    // T5EncoderModel(input_ids, attention_mask).last_hidden_state [B, L, d_model].
     let out = model().forward(&inputs()).unwrap();
     let want = output("last_hidden_state");
     assert_eq!(dims(&out), want.shape);
@@ -135,11 +201,11 @@ fn golden_t5_padding_then_slicing_is_exact() {
 
 #[test]
 fn golden_t5_tokenizer_ids_and_batch() {
-    // hf_input_ids = T5Tokenizer(tokenizer.json)(p).input_ids (EOS 1 appended), for 50 prompts; the batch tensors
-    // are the same prompts padded to the longest (32) with pad 0.
+    // hf_input_ids = T5Tokenizer(tokenizer.json)(p).input_ids (EOS appended), one row per prompt; the batch tensors
+    // are the same prompts padded to the longest with pad (config.json pad_token_id, 0).
     let tok = TextTokenizer::from_file(&fixture("t5-tiny/tokenizer.json"), TokenizerOptions::t5())
         .unwrap();
-    assert_eq!(tok.pad_id(), 0);
+    assert_eq!(tok.pad_id(), config().pad_token_id);
     let g = read_json("t5-tiny/tokenizer_golden.json");
     let prompts: Vec<String> = g["prompts"]
         .as_array()
@@ -148,7 +214,8 @@ fn golden_t5_tokenizer_ids_and_batch() {
         .map(|p| p.as_str().unwrap().to_string())
         .collect();
     let want = json_rows(&g["hf_input_ids"]);
-    assert_eq!(prompts.len(), 50);
+    assert_eq!(prompts.len(), want.len(), "one hf_input_ids row per prompt");
+    assert!(!prompts.is_empty(), "tokenizer_golden.json has no prompts");
     for (i, p) in prompts.iter().enumerate() {
         let got = tok
             .encode_with(std::slice::from_ref(p), Padding::BatchLongest)
@@ -202,7 +269,18 @@ fn golden_t5_end_to_end_from_text() {
 
 #[test]
 fn golden_t5_tokenizer_larger_than_the_model_is_refused() {
-    // The CLIP tokenizer (49,408 ids) cannot drive the 1,000-token tiny T5.
+    // The CLIP tokenizer (49,408 ids) cannot drive the 1,000-token tiny T5 (both sizes read from the fixtures).
+    let clip = TextTokenizer::from_file(
+        &fixture("clip-tokenizer/tokenizer.json"),
+        TokenizerOptions::clip(),
+    )
+    .unwrap()
+    .vocab_size();
+    assert!(
+        clip > config().vocab_size,
+        "the CLIP tokenizer ({clip} ids) should be larger than the T5 fixture ({})",
+        config().vocab_size
+    );
     let err = avdc_text::FrozenTextEncoder::t5_pretrained(
         &fixture("t5-tiny/weights.safetensors"),
         &fixture("t5-tiny/config.json"),
@@ -215,5 +293,5 @@ fn golden_t5_tokenizer_larger_than_the_model_is_refused() {
         matches!(err, avdc_text::TextError::Tokenizer { .. }),
         "{err}"
     );
-    assert!(err.to_string().contains("49408"), "{err}");
+    assert!(err.to_string().contains(&clip.to_string()), "{err}");
 }

@@ -1,17 +1,11 @@
 //! Shared helpers of the golden tests: where fixtures live, and reading them with a failure that names the file.
 #![allow(dead_code)]
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use safetensors::{Dtype, SafeTensors};
 
-/// `$AVDC_GOLDEN_DIR`, default `<workspace>/../shared/golden`.
-pub fn golden_dir() -> PathBuf {
-    match std::env::var_os("AVDC_GOLDEN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/golden"),
-    }
-}
+pub use avdc_testdata::golden_dir;
 
 /// A fixture file; panics with the path when it is missing (tests never skip silently).
 pub fn fixture(rel: &str) -> PathBuf {
@@ -108,4 +102,32 @@ pub fn to_vec<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
 
 pub fn dims<const D: usize>(t: &burn::tensor::Tensor<D>) -> Vec<usize> {
     t.dims().to_vec()
+}
+
+/// Every tensor of a safetensors fixture as `(name, shape)`, sorted by name: what the file holds, for tests that
+/// enumerate instead of assuming the shipped set.
+pub fn listing(rel: &str) -> Vec<(String, Vec<usize>)> {
+    let bytes = read_bytes(rel);
+    let st = SafeTensors::deserialize(&bytes).unwrap_or_else(|e| panic!("{rel}: {e}"));
+    let mut v: Vec<(String, Vec<usize>)> = st
+        .iter()
+        .map(|(n, t)| (n.to_string(), t.shape().to_vec()))
+        .collect();
+    v.sort();
+    v
+}
+
+/// The shape of one tensor of a safetensors fixture.
+pub fn shape_of(rel: &str, name: &str) -> Vec<usize> {
+    listing(rel)
+        .into_iter()
+        .find(|(n, _)| n == name)
+        .unwrap_or_else(|| panic!("{rel}: tensor {name} missing"))
+        .1
+}
+
+/// A non-negative JSON integer, panicking with `what` when it is not one.
+pub fn json_usize(v: &serde_json::Value, what: &str) -> usize {
+    v.as_u64()
+        .unwrap_or_else(|| panic!("{what}: expected an integer, found {v}")) as usize
 }
