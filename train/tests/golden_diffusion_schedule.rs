@@ -3,16 +3,19 @@
 
 mod diffusion_fixtures;
 
-use avdc_train::diffusion::{BUFFER_NAMES, DiffusionConfig, GaussianDiffusion, ddim_time_pairs};
-use diffusion_fixtures::{Fixture, assert_close, assert_rel, device, fixture_path, vals};
+use avdc_train::diffusion::{BUFFER_NAMES, GaussianDiffusion, ddim_time_pairs};
+use diffusion_fixtures::{
+    Fixture, assert_close, assert_rel, device, diffusion_config, fixture_path, vals,
+};
 
+/// The diffusion of meta.json `config` (T = `timesteps`, 100 in the shipped set).
 fn diffusion() -> GaussianDiffusion {
-    GaussianDiffusion::new(DiffusionConfig::default()).expect("default config")
+    GaussianDiffusion::new(diffusion_config()).expect("meta.json config")
 }
 
-/// `schedule.safetensors`: the 13 registered f32 buffers. AVDC computes them in f64
+/// `schedule.safetensors`: the 13 registered f32 buffers, each `[T]`. AVDC computes them in f64
 /// (`betas = clip(1 - abar[1:]/abar[:-1], 0, 0.999)` with `abar = f/f[0]`,
-/// `f = cos(((t + 0.008)/1.008)·π/2)²`, `t = linspace(0, 100, 101)/100`, then
+/// `f = cos(((t + 0.008)/1.008)·π/2)²`, `t = linspace(0, T, T+1)/T`, then
 /// `alphas_cumprod = cumprod(1 - betas)`, …, `loss_weight = min(snr, 5)/(snr + 1)`) and casts
 /// each to f32; the README states `schedule_f64[k].to(f32) == schedule[k]` bit-exactly, so we
 /// require bit-exact equality.
@@ -29,7 +32,7 @@ fn golden_diffusion_schedule_f32_bit_exact() {
     );
     for (name, got) in ours.named() {
         let want = fx.f32(name);
-        assert_eq!(fx.shape(name), vec![100], "{name} shape");
+        assert_eq!(fx.shape(name), vec![d.config().timesteps], "{name} shape");
         for (i, (a, b)) in got.iter().zip(want).enumerate() {
             assert_eq!(
                 a.to_bits(),
@@ -64,8 +67,9 @@ fn golden_diffusion_schedule_f64() {
     }
 }
 
-/// `ddim_pairs.safetensors` / `.json`: `torch.linspace(-1, 99, S+1)` (f32) → `.int()` →
-/// reversed → consecutive pairs `(time, time_next)`, for S in {3, 5, 10, 25}.
+/// `ddim_pairs.safetensors` / `.json`: `torch.linspace(-1, T-1, S+1)` (f32) → `.int()` →
+/// reversed → consecutive pairs `(time, time_next)`, for every S the files hold (the shipped set:
+/// {3, 5, 10, 25}); the two files list the same S.
 #[test]
 fn golden_diffusion_ddim_pairs() {
     let fx = Fixture::open("diffusion/ddim_pairs.safetensors");
@@ -73,13 +77,14 @@ fn golden_diffusion_ddim_pairs() {
         &std::fs::read(fixture_path("diffusion/ddim_pairs.json")).expect("read ddim_pairs.json"),
     )
     .expect("parse ddim_pairs.json");
+    let timesteps = diffusion_config().timesteps;
     let mut checked = 0;
     for (name, host) in &fx.tensors {
         let s: usize = name
             .strip_prefix("ddim_pairs_S")
             .and_then(|v| v.parse().ok())
             .unwrap_or_else(|| panic!("unexpected tensor {name}"));
-        let ours: Vec<i64> = ddim_time_pairs(100, s)
+        let ours: Vec<i64> = ddim_time_pairs(timesteps, s)
             .into_iter()
             .flat_map(|(a, b)| [a, b])
             .collect();
@@ -99,19 +104,22 @@ fn golden_diffusion_ddim_pairs() {
         assert_eq!(ours, from_json, "ddim_pairs.json S={s}");
         checked += 1;
     }
-    assert!(
-        checked >= 4,
-        "only {checked} pair lists in {}",
-        fx.path.display()
+    assert!(checked > 0, "no pair lists in {}", fx.path.display());
+    assert_eq!(
+        json.as_object().expect("ddim_pairs.json object").len(),
+        checked,
+        "ddim_pairs.json lists the S of ddim_pairs.safetensors"
     );
-    // README: "S=99 gives 99, 97, 96, ..., 0, -1 and skips 98" (same truncation rule).
+    // README: "S=99 gives 99, 97, 96, ..., 0, -1 and skips 98" (same truncation rule). This is a
+    // property of the rule at T = 100 (the README's T), not of the files, so T stays 100 here.
     let s99: Vec<i64> = ddim_time_pairs(100, 99).iter().map(|p| p.0).collect();
     assert_eq!(&s99[..3], &[99, 97, 96]);
     assert!(!s99.contains(&98));
     assert_eq!(ddim_time_pairs(100, 99).last(), Some(&(0, -1)));
 }
 
-/// `ops.safetensors` (B=6, t = [0, 1, 25, 26, 50, 99]); every op is fed the stored inputs:
+/// `ops.safetensors` (its own B and `t`; shipped: B=6, t = [0, 1, 25, 26, 50, 99]); every op is fed
+/// the stored inputs:
 /// - `x_start = 2·x_video − 1`
 /// - `x_t = sqrt_ac[t]·x_start + sqrt_1m_ac[t]·noise` (q_sample)
 /// - `v_target = sqrt_ac[t]·noise − sqrt_1m_ac[t]·x_start` (predict_v)
@@ -195,10 +203,14 @@ fn golden_diffusion_rejects_bad_timestep() {
     let fx = Fixture::open("diffusion/ops.safetensors");
     let dev = device();
     let d = diffusion();
+    let bad = d.config().timesteps;
     let mut t = fx.timesteps("t");
-    t[2] = 100;
+    t[0] = bad;
     let err = d
         .q_sample(fx.t("x_start", &dev), &t, fx.t("noise", &dev))
         .unwrap_err();
-    assert!(err.to_string().contains("timestep 100"), "{err}");
+    assert!(
+        err.to_string().contains(&format!("timestep {bad}")),
+        "{err}"
+    );
 }

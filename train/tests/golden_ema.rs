@@ -11,8 +11,8 @@ use diffusion_fixtures::{Fixture, assert_close, device, fixture_path, vals};
 /// `ema_schedule.json`: for trainer step s (EMA counter before update = s − 1):
 /// `n % 10 != 0` → none; `n <= 100` → copy; first later update → copy_then_lerp; else lerp with
 /// `decay = min(0.999, 1 − (1 + (s − 101))^(−2/3))` (0 if s − 101 ≤ 0), `lerp_weight = 1 − decay`.
-/// Rows 1..2000 are replayed in sequence; the far rows (10000, …, 60001) from their counter with
-/// `initted = true`. Decays are compared to 1e-15 (the same f64 `pow`).
+/// Every row is checked: consecutive rows (the shipped set: 1..2000) are replayed in sequence, the
+/// far rows (10000, …, 60001) from their counter with `initted = true`. Decays are compared to 1e-15 (the same f64 `pow`).
 #[test]
 fn golden_ema_schedule() {
     let path = fixture_path("diffusion/ema_schedule.json");
@@ -73,7 +73,8 @@ fn golden_ema_schedule() {
         }
         checked += 1;
     }
-    assert!(checked >= 2000, "only {checked} rows");
+    assert!(checked > 0, "ema_schedule.json has no rows");
+    assert_eq!(checked, rows.len());
     assert_eq!(
         first_0999,
         json["first_step_with_decay_0999"].as_u64(),
@@ -81,14 +82,15 @@ fn golden_ema_schedule() {
     );
 }
 
-/// A one-parameter module, like the fixture's `nn.Module` with a `[4, 5]` parameter.
+/// A one-parameter module, like the fixture's `nn.Module` with one 2-d parameter (`[4, 5]`).
 #[derive(Module, Debug)]
 struct OneParam {
     w: Param<Tensor<2>>,
 }
 
 /// `ema_check.safetensors`: `EMA(module)` built when the parameter is `initial`; at trainer step
-/// s = 1..250 the online value becomes `online[s−1]`, then `ema.update()`, and the EMA copy must
+/// s = 1..N (N = `online`'s first axis; 250 in the shipped set) the online value becomes
+/// `online[s−1]`, then `ema.update()`, and the EMA copy must
 /// equal `ema[s−1]`: copies during warm-up, `copy_then_lerp` at s = 111, then torch's
 /// `lerp_(online, w32)` = `fma(w32, online − ema, ema)` (w32 = f32(1 − decay) < 0.5; torch's
 /// vectorised kernel fuses the multiply-add). README tolerance abs 1e-6; on the CPU the match is
@@ -102,7 +104,13 @@ fn golden_ema_check() {
     };
     let mut ema = Ema::new(&online, EmaConfig::default());
     let steps = fx.shape("online")[0];
-    assert_eq!(steps, 250);
+    assert!(steps > 0, "{}: no steps", fx.path.display());
+    assert_eq!(fx.shape("ema"), fx.shape("online"), "ema and online shapes");
+    assert_eq!(
+        fx.shape("online")[1..],
+        fx.shape("initial")[..],
+        "online[s] has the parameter's shape"
+    );
     let mut worst = 0.0f32;
     for s in 1..=steps {
         let online = OneParam {
@@ -121,9 +129,18 @@ fn golden_ema_check() {
     assert_eq!(
         ema.state(),
         EmaState {
-            step: 250,
-            initted: true
+            step: steps as u64,
+            // The post-warm-up copy (README: at s = 111) happened within the N steps.
+            initted: (0..steps as u64).any(|n| {
+                EmaConfig::default()
+                    .plan(EmaState {
+                        step: n,
+                        initted: false,
+                    })
+                    .action
+                    == EmaAction::CopyThenLerp
+            })
         }
     );
-    eprintln!("EMA max abs diff over 250 steps: {worst:e}");
+    eprintln!("EMA max abs diff over {steps} steps: {worst:e}");
 }

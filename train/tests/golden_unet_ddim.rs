@@ -10,6 +10,8 @@
 //! # x0 not clamped; for w > 0 the unconditional pass uses text_tokens*0,
 //! # eps = (1+w)*eps_c - w*eps_u, x0 = sqrt_recip_ac*x - sqrt_recipm1_ac*eps
 //! ```
+//! S, the pairs and the weights w are meta.json `ddim` (`S`, `pairs`, `guidance_weights`), and the file must hold
+//! `w<w>_{init_noise,all,out}` for exactly those w. T comes from `unet_fixture::diffusion_config`.
 //! Tolerances (README): w = 0 abs 1e-4; w > 0 abs 1e-2 (ill-conditioned at t = 99).
 
 mod diffusion_fixtures;
@@ -28,18 +30,40 @@ fn golden_unet_ddim_sample() {
     let model = unet_fixture::model(&dev);
     let d = GaussianDiffusion::new(DiffusionConfig {
         sampling_timesteps: s,
-        ..DiffusionConfig::default()
+        ..unet_fixture::diffusion_config(&meta)
     })
     .unwrap();
-    let weights: Vec<f64> = meta["ddim"]["guidance_weights"]
+    let mut weights: Vec<f64> = meta["ddim"]["guidance_weights"]
         .as_array()
         .expect("guidance_weights")
         .iter()
         .map(|w| w.as_f64().expect("number"))
         .collect();
-    assert!(weights.len() >= 2, "meta.json ddim.guidance_weights");
-    for w in weights {
-        let p = format!("w{w}_");
+    weights.sort_by(f64::total_cmp);
+    // The file's weights, by tensor name (`w0_…`, `w1_…`; a Python float would print as `w0.5_…`).
+    let mut stored: Vec<(f64, String)> = fx
+        .matching("w", "_init_noise")
+        .into_iter()
+        .map(|(m, _)| {
+            let w = m
+                .parse::<f64>()
+                .unwrap_or_else(|_| panic!("w{m}_init_noise: {m:?} is not a number"));
+            (w, format!("w{m}_"))
+        })
+        .collect();
+    stored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    assert!(
+        !stored.is_empty(),
+        "{}: no w<w>_init_noise",
+        fx.path.display()
+    );
+    assert_eq!(
+        stored.iter().map(|(w, _)| *w).collect::<Vec<_>>(),
+        weights,
+        "{}: the guidance weights of meta.json ddim.guidance_weights",
+        fx.path.display()
+    );
+    for (w, p) in stored {
         let init = fx.t::<4>(&format!("{p}init_noise"), &dev);
         let shape = init.dims();
         let mut noise = StoredNoise::new(vec![init]);
@@ -58,6 +82,7 @@ fn golden_unet_ddim_sample() {
         let tol = if w == 0.0 { 1e-4 } else { 1e-2 };
         let all = out.all.expect("return_all");
         assert_eq!(all.dims().to_vec(), fx.shape(&format!("{p}all")));
+        assert_eq!(all.dims()[1], s + 1, "{p}all: S + 1 iterates");
         assert_close(
             &format!("{p}all"),
             &vals(all),

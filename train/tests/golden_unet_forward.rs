@@ -2,7 +2,7 @@
 //! fixture: weights loaded by their state-dict names, the forward output and every stored
 //! intermediate, the per-block statistics of meta.json, and strict loading / export round trips.
 //!
-//! Fixture: `$AVDC_GOLDEN_DIR/unet-tiny` (default `../shared/golden` from the workspace root); see
+//! Fixture: `$AVDC_GOLDEN_DIR/unet-tiny` (default `testdata/golden`); see
 //! its README.md. The reference values were produced by (README "Files"):
 //! ```python
 //! torch.manual_seed(1251); unet = UNetModel(image_size=(16, 24), in_channels=6, model_channels=32,
@@ -161,9 +161,27 @@ fn golden_unet_forward_output_and_intermediates() {
     // meta.json block_stats: shape, sum, abs-sum and the first 8 values of every block, including
     // those outputs.safetensors leaves out (input_blocks.1, .2, output_blocks.1..3). Sums over N
     // elements are checked to 1e-4 of the reference abs-sum (a mean error ≤ 1e-4 of the mean |x|).
-    let stats = meta()["block_stats"].clone();
-    let stats = stats.as_object().expect("block_stats object");
-    assert!(stats.len() >= 15, "block_stats covers every block");
+    let meta = meta();
+    let stats = meta["block_stats"].as_object().expect("block_stats object");
+    // "for *every* block": each `input_blocks.N` / `middle_block` / `output_blocks.N` of param_shapes.
+    let mut blocks: Vec<String> = meta["param_shapes"]
+        .as_object()
+        .expect("param_shapes")
+        .keys()
+        .filter_map(|k| {
+            let mut parts = k.split('.');
+            match parts.next()? {
+                "middle_block" => Some("middle_block".to_string()),
+                b @ ("input_blocks" | "output_blocks") => Some(format!("{b}.{}", parts.next()?)),
+                _ => None,
+            }
+        })
+        .collect();
+    blocks.sort();
+    blocks.dedup();
+    for b in &blocks {
+        assert!(stats.contains_key(b), "block_stats lacks {b}");
+    }
     for (name, s) in stats {
         let data = trace
             .tensors
@@ -286,13 +304,22 @@ fn golden_unet_loading_is_strict_and_names_the_tensor() {
     let fresh = || AvdcUnet::new(&cfg, &device, 0).expect("valid config");
     let weights = read_f32("weights.safetensors");
 
+    // Names and shapes from meta.json param_shapes: a temporal conv of the first ResBlock, and the
+    // middle block's attention qkv (README: attention "always in the middle block", Conv1d k=1).
+    let shape_of = |k: &str| {
+        usizes(
+            meta["param_shapes"]
+                .get(k)
+                .unwrap_or_else(|| panic!("meta.json param_shapes lacks {k}")),
+        )
+    };
     let key = "input_blocks.1.0.in_layers.2.temporal_conv.weight";
     let mut missing = weights.clone();
     missing.remove(key);
     match fresh().load_tensors(missing, "") {
         Err(WeightsError::Missing { name, expected }) => {
             assert_eq!(name, key);
-            assert_eq!(expected, vec![32, 32, 3]);
+            assert_eq!(expected, shape_of(key));
         }
         other => panic!("expected Missing, got {other:?}"),
     }
@@ -313,7 +340,10 @@ fn golden_unet_loading_is_strict_and_names_the_tensor() {
     let mut reshaped = weights.clone();
     let qkv = "middle_block.1.qkv.weight";
     let t = reshaped.get_mut(qkv).expect("qkv in weights");
-    t.shape = vec![192, 64];
+    let want = shape_of(qkv);
+    assert_eq!(want.last(), Some(&1), "{qkv}: Conv1d with k=1");
+    let squeezed = want[..want.len() - 1].to_vec();
+    t.shape = squeezed.clone();
     match fresh().load_tensors(reshaped, "") {
         Err(WeightsError::Shape {
             name,
@@ -321,8 +351,8 @@ fn golden_unet_loading_is_strict_and_names_the_tensor() {
             found,
         }) => {
             assert_eq!(name, qkv);
-            assert_eq!(expected, vec![192, 64, 1]);
-            assert_eq!(found, vec![192, 64]);
+            assert_eq!(expected, want);
+            assert_eq!(found, squeezed);
         }
         other => panic!("expected Shape, got {other:?}"),
     }

@@ -8,9 +8,11 @@
 //! model_out = net(cat([x_noisy, x_cond]), t, tokens); v_target = sqrt_ac[t]*noise - sqrt_1m_ac[t]*x_start
 //! loss_mean = mean((model_out - v_target)**2 * loss_weight[t])          # p_losses
 //! loss_mean.backward(); grad_norm = clip_grad_norm_(params, 1.0)        # grad_clipped = grad*clip_coef
-//! torch.optim.Adam(params, lr=1e-4, betas=(0.9, 0.99), eps=1e-8).step()  # adam1.*
+//! torch.optim.Adam(params, lr=1e-4, betas=(0.9, 0.99), eps=1e-8).step()  # adam1.* (meta.json adam)
 //! zero_grad(); same batch again → loss_mean_step2, grad_norm_step2, adam2.*
 //! ```
+//! The parameter names, their count and the Adam settings are meta.json `grad_names`, `param_shapes`,
+//! `adam`; T comes from `unet_fixture::diffusion_config`.
 //! Tolerances (README): model output abs 1e-4·max(1, max|want|); loss rel 1e-5; grads 1e-4 of
 //! max |grad|; Adam parameters abs 1e-6.
 
@@ -19,9 +21,9 @@ mod unet_fixture;
 
 use std::collections::BTreeMap;
 
-use avdc_train::diffusion::{DiffusionConfig, GaussianDiffusion, apply_cfg_drop};
+use avdc_train::diffusion::{GaussianDiffusion, apply_cfg_drop};
 use avdc_train::model::NamedTensor;
-use avdc_train::optim::{Adam, AdamConfig, backward, clip_grad_norm, named_grads};
+use avdc_train::optim::{Adam, backward, clip_grad_norm, named_grads};
 use burn::tensor::Device;
 use diffusion_fixtures::{Fixture, assert_close, assert_rel, vals};
 
@@ -47,9 +49,15 @@ fn assert_grad(name: &str, got: &NamedTensor, want: &[f32], want_shape: &[usize]
 /// |g| ≥ 1e-6; elsewhere the difference is bounded by the update size (≤ 1.5·lr per step), and such
 /// elements must be rare (< 5 %). The optimizer arithmetic alone is checked to 1e-6 everywhere by
 /// `golden_unet_adam_step_on_stored_grads`.
-fn assert_adam_params(key: &str, got: &[f32], want: &[f32], grad_ref: &[f32], step: usize) {
+fn assert_adam_params(
+    key: &str,
+    got: &[f32],
+    want: &[f32],
+    grad_ref: &[f32],
+    step: usize,
+    lr: f32,
+) {
     assert_eq!(got.len(), want.len(), "{key}: length");
-    let lr = AdamConfig::default().lr as f32;
     let (mut worst, mut tiny, mut worst_tiny) = (0f32, 0usize, 0f32);
     for i in 0..got.len() {
         let e = (got[i] - want[i]).abs();
@@ -106,7 +114,8 @@ fn golden_unet_train_step() {
         .expect("param_shapes")
         .len();
     let mut model = unet_fixture::model(&dev);
-    let d = GaussianDiffusion::new(DiffusionConfig::default()).unwrap();
+    let d = GaussianDiffusion::new(unet_fixture::diffusion_config(&meta)).unwrap();
+    let adam_cfg = unet_fixture::adam_config(&meta);
     let t = fx.timesteps("t");
     let b = t.len();
 
@@ -139,7 +148,7 @@ fn golden_unet_train_step() {
         1e-4 * scale,
     );
 
-    let mut adam = Adam::new(AdamConfig::default());
+    let mut adam = Adam::new(adam_cfg.clone());
     for step in 1..=2 {
         let losses = d
             .p_losses(
@@ -175,8 +184,10 @@ fn golden_unet_train_step() {
                 assert_grad(&key, &named[n], fx.f32(&key), &fx.shape(&key));
             }
         }
-        // clip_grad_norm_(params, 1.0): total L2 norm over all 205 grads; coef = min(1, 1/(norm+1e-6)).
-        let report = clip_grad_norm(&model, &mut grads, 1.0).unwrap();
+        // clip_grad_norm_(params, 1.0): total L2 norm over all grads (205 in the shipped set);
+        // coef = min(1, 1/(norm+1e-6)).
+        let max_norm = adam_cfg.max_grad_norm.expect("clipping on");
+        let report = clip_grad_norm(&model, &mut grads, max_norm).unwrap();
         let norm_key = if step == 1 {
             "grad_norm"
         } else {
@@ -203,6 +214,7 @@ fn golden_unet_train_step() {
                 fx.f32(&key),
                 fx.f32(&format!("grad_clipped.{n}")),
                 step,
+                adam_cfg.lr as f32,
             );
         }
     }
@@ -212,8 +224,8 @@ fn golden_unet_train_step() {
     assert!(state.values().all(|s| s.step == 2));
 }
 
-/// A module holding copies of the fixture's six named parameters (the ranks differ, so one field
-/// per shape kind).
+/// A module holding copies of the fixture's named parameters (meta.json `grad_names`; the ranks
+/// differ, so one field per rank).
 #[derive(burn::module::Module, Debug)]
 struct Six {
     p4: Vec<burn::module::Param<burn::tensor::Tensor<4>>>,
@@ -221,8 +233,8 @@ struct Six {
     p2: Vec<burn::module::Param<burn::tensor::Tensor<2>>>,
 }
 
-/// The optimizer arithmetic alone: one torch Adam step (`m = lerp(0, g, 0.1)`,
-/// `v = 0.01·g²`, `p -= (lr/(1−0.9))·m/(√v/√(1−0.99) + 1e-8)`) on the stored `grad_clipped.*`
+/// The optimizer arithmetic alone: one torch Adam step (`m = lerp(0, g, 1−b1)`,
+/// `v = (1−b2)·g²`, `p -= (lr/(1−b1))·m/(√v/√(1−b2) + eps)`, meta.json `adam`) on the stored `grad_clipped.*`
 /// from the stored weights must give `adam1.*` to abs 1e-6 on every element.
 #[test]
 fn golden_unet_adam_step_on_stored_grads() {
@@ -271,7 +283,7 @@ fn golden_unet_adam_step_on_stored_grads() {
             r => panic!("{n}: rank {r}"),
         }
     }
-    let mut adam = Adam::new(AdamConfig::default());
+    let mut adam = Adam::new(unet_fixture::adam_config(&meta));
     let six = adam.step(six, &grads);
     for (n, (rank, i)) in names.iter().zip(order) {
         let got = match rank {

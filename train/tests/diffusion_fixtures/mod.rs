@@ -3,18 +3,12 @@
 #![allow(dead_code)]
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
 
-/// `$AVDC_GOLDEN_DIR`, default `<workspace>/../shared/golden`.
-pub fn golden_dir() -> PathBuf {
-    match std::env::var_os("AVDC_GOLDEN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/golden"),
-    }
-}
+pub use avdc_testdata::golden_dir;
 
 /// A fixture file's path, failing (never skipping) when it is missing.
 pub fn fixture_path(sub: &str) -> PathBuf {
@@ -209,4 +203,76 @@ pub fn assert_rel(what: &str, got: &[f32], want: &[f32], rtol: f32) -> f32 {
 
 pub fn device() -> Device {
     Device::flex()
+}
+
+/// A JSON fixture (`meta.json`, `ddim_pairs.json`, …), failing with its path.
+pub fn json(sub: &str) -> serde_json::Value {
+    let path = fixture_path(sub);
+    serde_json::from_slice(
+        &std::fs::read(&path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display())),
+    )
+    .unwrap_or_else(|e| panic!("parsing {}: {e}", path.display()))
+}
+
+/// `diffusion/meta.json` `config` (the `GoalGaussianDiffusion` kwargs the fixture was made with) as our
+/// config: `timesteps`, `min_snr_gamma`, `ddim_sampling_eta`; the schedule, objective and loss must be the ones
+/// the port implements (cosine, pred_v, l2 with the min-SNR weight). `sampling_timesteps` = `timesteps`
+/// (ancestral), as in the README's `p_sample_loop`; DDIM tests override it.
+pub fn diffusion_config() -> avdc_train::diffusion::DiffusionConfig {
+    let meta = json("diffusion/meta.json");
+    let c = &meta["config"];
+    for (key, want) in [
+        ("beta_schedule", serde_json::json!("cosine")),
+        ("objective", serde_json::json!("pred_v")),
+        ("loss_type", serde_json::json!("l2")),
+        ("min_snr_loss_weight", serde_json::json!(true)),
+        ("auto_normalize", serde_json::json!(true)),
+    ] {
+        assert_eq!(c[key], want, "diffusion/meta.json config.{key}");
+    }
+    let timesteps = c["timesteps"]
+        .as_u64()
+        .expect("diffusion/meta.json config.timesteps") as usize;
+    avdc_train::diffusion::DiffusionConfig {
+        timesteps,
+        sampling_timesteps: timesteps,
+        ddim_eta: c["ddim_sampling_eta"]
+            .as_f64()
+            .expect("diffusion/meta.json config.ddim_sampling_eta"),
+        min_snr_gamma: c["min_snr_gamma"]
+            .as_f64()
+            .expect("diffusion/meta.json config.min_snr_gamma"),
+        ..Default::default()
+    }
+}
+
+/// The diffusion of [`diffusion_config`] with `sampling_timesteps = s`.
+pub fn diffusion_with_steps(s: usize) -> avdc_train::diffusion::GaussianDiffusion {
+    avdc_train::diffusion::GaussianDiffusion::new(avdc_train::diffusion::DiffusionConfig {
+        sampling_timesteps: s,
+        ..diffusion_config()
+    })
+    .unwrap_or_else(|e| panic!("diffusion with {s} sampling steps: {e}"))
+}
+
+impl Fixture {
+    /// The names of the tensors, sorted.
+    pub fn names(&self) -> Vec<&str> {
+        let mut v: Vec<&str> = self.tensors.keys().map(String::as_str).collect();
+        v.sort();
+        v
+    }
+
+    /// Every `(middle, name)` with `name = prefix + middle + suffix`, sorted by name: the keys that a
+    /// README pattern such as `t<t>_x` or `loop_S<S>_w<w>_init_noise` matches.
+    pub fn matching(&self, prefix: &str, suffix: &str) -> Vec<(String, String)> {
+        self.names()
+            .into_iter()
+            .filter_map(|n| {
+                n.strip_prefix(prefix)
+                    .and_then(|r| r.strip_suffix(suffix))
+                    .map(|m| (m.to_string(), n.to_string()))
+            })
+            .collect()
+    }
 }

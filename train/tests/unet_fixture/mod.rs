@@ -70,3 +70,53 @@ pub fn model(device: &Device) -> AvdcUnet {
         .load_safetensors(&fixture_path("unet-tiny/weights.safetensors"), "")
         .expect("weights.safetensors loads by name")
 }
+
+/// The `GoalGaussianDiffusion` the unet-tiny fixture ran under. Its README and meta.json do not record the
+/// diffusion kwargs (T, schedule, objective); the generator is train_mw.py's, the same as `diffusion/`'s, so
+/// they come from `diffusion/meta.json` `config`. meta.json `ddim.pairs` (the DDIM pairs of `ddim.S`) must then
+/// be `ddim_time_pairs(T, S)`, which ties T to this fixture.
+pub fn diffusion_config(meta: &Value) -> avdc_train::diffusion::DiffusionConfig {
+    let cfg = crate::diffusion_fixtures::diffusion_config();
+    let s = meta["ddim"]["S"].as_u64().expect("meta.json ddim.S") as usize;
+    let pairs: Vec<(i64, i64)> = meta["ddim"]["pairs"]
+        .as_array()
+        .expect("meta.json ddim.pairs")
+        .iter()
+        .map(|p| {
+            (
+                p[0].as_i64().expect("pair time"),
+                p[1].as_i64().expect("pair time_next"),
+            )
+        })
+        .collect();
+    assert_eq!(
+        pairs,
+        avdc_train::diffusion::ddim_time_pairs(cfg.timesteps, s),
+        "meta.json ddim.pairs vs T = {} (diffusion/meta.json), S = {s}",
+        cfg.timesteps
+    );
+    cfg
+}
+
+/// meta.json `adam` (`torch.optim.Adam(lr, betas, eps, weight_decay=0)`) as our optimizer config; the clip
+/// norm 1.0 is the README's `clip_grad_norm_(params, 1.0)` (AVDC's Trainer), which meta.json does not record.
+pub fn adam_config(meta: &Value) -> avdc_train::optim::AdamConfig {
+    let a = &meta["adam"];
+    let f = |v: &Value, what: &str| {
+        v.as_f64()
+            .unwrap_or_else(|| panic!("meta.json adam.{what}"))
+    };
+    assert_eq!(
+        f(&a["weight_decay"], "weight_decay"),
+        0.0,
+        "meta.json adam.weight_decay"
+    );
+    assert_eq!(a["amsgrad"], false, "meta.json adam.amsgrad");
+    avdc_train::optim::AdamConfig {
+        lr: f(&a["lr"], "lr"),
+        beta1: f(&a["betas"][0], "betas[0]"),
+        beta2: f(&a["betas"][1], "betas[1]"),
+        eps: f(&a["eps"], "eps"),
+        max_grad_norm: Some(1.0),
+    }
+}
