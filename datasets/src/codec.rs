@@ -127,10 +127,45 @@ pub fn encoded_dimensions(bytes: &[u8]) -> Result<(u32, u32), CodecError> {
     Ok((w, h))
 }
 
-/// Decodes PNG/JPEG bytes to RGB8 (grey, alpha and 16-bit images are converted).
+/// Decodes a whole JPEG to RGB8 with zune-jpeg in strict mode.
+///
+/// Why not through `image`: it runs zune-jpeg with strict mode off, where a truncated file ("premature end of
+/// buffer"), a damaged Huffman stream or a marker inside the entropy-coded data is logged and the rest of the
+/// picture filled with grey, and the decode succeeds. A frame stored like that would verify and train on grey
+/// blocks; in strict mode each of these is an error.
+fn decode_jpeg_strict(bytes: &[u8], w: u32, h: u32) -> Result<RgbImage, CodecError> {
+    use zune_jpeg::zune_core::{
+        bytestream::ZCursor, colorspace::ColorSpace, options::DecoderOptions,
+    };
+    let fail = |message: String| CodecError::Decode {
+        kind: EncodedKind::Jpeg,
+        message,
+    };
+    let options = DecoderOptions::default()
+        .set_strict_mode(true)
+        .set_max_width(MAX_SIDE as usize)
+        .set_max_height(MAX_SIDE as usize)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut decoder = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(bytes), options);
+    let pixels = decoder.decode().map_err(|e| fail(e.to_string()))?;
+    let expected = w as usize * h as usize * 3;
+    if pixels.len() != expected {
+        return Err(fail(format!(
+            "decoded {} bytes for a {w}x{h} RGB image ({expected} expected)",
+            pixels.len()
+        )));
+    }
+    RgbImage::from_raw(w, h, pixels).ok_or_else(|| fail("pixel buffer has the wrong size".into()))
+}
+
+/// Decodes PNG/JPEG bytes to RGB8 (grey, alpha and 16-bit images are converted). A JPEG must decode whole: a
+/// truncated or garbled one is an error, not a picture padded with grey ([`decode_jpeg_strict`]).
 pub fn decode_rgb8(bytes: &[u8]) -> Result<RgbImage, CodecError> {
     let kind = sniff(bytes)?;
     let (w, h) = encoded_dimensions(bytes)?;
+    if kind == EncodedKind::Jpeg {
+        return decode_jpeg_strict(bytes, w, h);
+    }
     let img = reader(bytes, kind)
         .decode()
         .map_err(|e| CodecError::Decode {
@@ -150,7 +185,8 @@ pub fn decode_rgb8(bytes: &[u8]) -> Result<RgbImage, CodecError> {
 /// (allocated, zeroed, page-faulted and freed: 230 KB for a 320×240 frame) cost about 5% of a passthrough
 /// ingest, more with two threads, whose frees unmap pages under each other. A PNG decodes here with the png
 /// decoder `image` itself uses, with the same checks (chunk CRCs, the zlib stream and its Adler-32, row filters,
-/// the data length), into a buffer each thread keeps. JPEG goes through [`decode_rgb8`].
+/// the data length), into a buffer each thread keeps. JPEG goes through [`decode_rgb8`], which decodes it whole in
+/// strict mode (a truncated or garbled JPEG is an error).
 pub fn verify_decodes(bytes: &[u8]) -> Result<(), CodecError> {
     let kind = sniff(bytes)?;
     if kind == EncodedKind::Jpeg {
