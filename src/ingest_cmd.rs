@@ -156,6 +156,17 @@ pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
         }
     };
     match pipeline::ingest(&cfg) {
+        Ok(report) if report.already_complete => {
+            let m = &report.manifest;
+            eprintln!(
+                "avdc-ingest: {} is already complete ({} videos, {} frames in {} shards; manifest.json): nothing to resume",
+                cfg.out.display(),
+                m.videos,
+                m.frames,
+                m.shards.len()
+            );
+            exit::OK
+        }
         Ok(report) => {
             let m = &report.manifest;
             for (input, formats) in &report.formats {
@@ -194,9 +205,22 @@ pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
             }
         }
         Err(e) => {
+            if let IngestError::Nothing {
+                rejects, warnings, ..
+            } = &e
+            {
+                for w in warnings {
+                    eprintln!("avdc-ingest: warning: {}: {}", w.path, w.message);
+                }
+                for r in rejects {
+                    eprintln!("avdc-ingest: rejected: {}: {}", r.path, r.reason);
+                }
+            }
             let code = match &e {
                 IngestError::Usage(_) | IngestError::Undetected(_) => exit::USAGE,
                 IngestError::Locked(_) => exit::LOCKED,
+                // Every input rejected: the rejects are the news (4); nothing found at all is an error (1).
+                IngestError::Nothing { rejects, .. } if !rejects.is_empty() => exit::REJECTS,
                 _ => exit::ERROR,
             };
             let err = anyhow::Error::new(e).context(format!("ingest into {}", cfg.out.display()));

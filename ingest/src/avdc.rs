@@ -16,6 +16,9 @@ use std::path::{Path, PathBuf};
 
 use avdc_datasets::{Frame, TextSource, VideoRecord};
 
+use crate::input_files::{
+    InputFileError, check_input_file, link_outside, read_input_file, sequence_gap,
+};
 use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
 
 /// Deepest folder nesting searched below an input root (guards against symlink loops).
@@ -35,37 +38,46 @@ pub fn relative_key(path: &Path, root: &Path) -> String {
     }
 }
 
-/// Sub-folders of `dir`, sorted by name; an unreadable `dir` is reported.
-fn subdirs(dir: &Path) -> Result<Vec<PathBuf>, std::io::Error> {
-    Ok(subdirs_and_broken(dir)?.0)
-}
+/// A sub-folder entry that is not followed, and the reject that says why.
+type Refused = (PathBuf, String);
 
-/// A symbolic link whose target cannot be read, and why.
-type BrokenLink = (PathBuf, std::io::Error);
-
-/// [`subdirs`], and the entries that are symbolic links whose target cannot be read (dangling, a loop, no
-/// permission), each with the error: where the layout says every entry is a folder, such a link is a folder
-/// that cannot be read, not something to pass over in silence.
+/// The sub-folders of `dir` (below the input `root`), sorted by name, and the entries that look like folders but
+/// are not followed, each with the reason: symbolic links whose target cannot be read (dangling, a loop, no
+/// permission) — where the layout says every entry is a folder, such a link is a folder that cannot be read, not
+/// something to pass over in silence — and symbolic links that lead outside the input folder (an ingest of
+/// `data/` reads nothing outside `data/`).
 ///
 /// Hidden entries (`.name`) are neither: AVDC finds its folders with Python's `glob`, whose `*` does not match
 /// them, so `.ipynb_checkpoints`, `.git` or an editor's `.#lock` link are not part of the dataset.
-fn subdirs_and_broken(dir: &Path) -> Result<(Vec<PathBuf>, Vec<BrokenLink>), std::io::Error> {
-    let (mut out, mut broken) = (Vec::new(), Vec::new());
+fn subdirs_and_broken(
+    dir: &Path,
+    root: &Path,
+) -> Result<(Vec<PathBuf>, Vec<Refused>), std::io::Error> {
+    let (mut out, mut refused) = (Vec::new(), Vec::new());
     for e in std::fs::read_dir(dir)?.flatten() {
         if e.file_name().as_encoded_bytes().starts_with(b".") {
             continue;
         }
         let p = e.path();
         match std::fs::metadata(&p) {
-            Ok(m) if m.is_dir() => out.push(p),
+            Ok(m) if m.is_dir() => match link_outside(&p, root) {
+                Some(target) => {
+                    let reason = InputFileError::Outside(target).to_string();
+                    refused.push((p, reason));
+                }
+                None => out.push(p),
+            },
             Ok(_) => {}
-            Err(err) if e.file_type().is_ok_and(|t| t.is_symlink()) => broken.push((p, err)),
+            Err(err) if e.file_type().is_ok_and(|t| t.is_symlink()) => refused.push((
+                p,
+                format!("unreadable folder (a symbolic link whose target cannot be read): {err}"),
+            )),
             Err(_) => {}
         }
     }
     out.sort();
-    broken.sort_by(|a, b| a.0.cmp(&b.0));
-    Ok((out, broken))
+    refused.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok((out, refused))
 }
 
 /// Every folder named `name` at or below `root` (sorted), with unreadable folders as rejects.
@@ -80,8 +92,20 @@ pub fn find_named_dirs(root: &Path, name: &str) -> (Vec<PathBuf>, Vec<Reject>) {
         if depth >= MAX_DEPTH {
             continue;
         }
-        match subdirs(&dir) {
-            Ok(subs) => stack.extend(subs.into_iter().rev().map(|d| (d, depth + 1))),
+        match subdirs_and_broken(&dir, root) {
+            Ok((subs, refused)) => {
+                stack.extend(subs.into_iter().rev().map(|d| (d, depth + 1)));
+                // Only links that lead outside: a dangling link above the layout is not a dataset folder.
+                rejects.extend(
+                    refused
+                        .into_iter()
+                        .filter(|(p, _)| link_outside(p, root).is_some())
+                        .map(|(p, reason)| Reject {
+                            path: relative_key(&p, root),
+                            reason,
+                        }),
+                );
+            }
             Err(e) => rejects.push(Reject {
                 path: relative_key(&dir, root),
                 reason: format!("unreadable folder: {e}"),
@@ -108,14 +132,12 @@ fn dirs_at_depth(
     for _ in 0..levels {
         let mut next = Vec::new();
         for d in &current {
-            match subdirs_and_broken(d) {
-                Ok((s, broken)) => {
+            match subdirs_and_broken(d, root) {
+                Ok((s, refused)) => {
                     next.extend(s);
-                    rejects.extend(broken.into_iter().map(|(p, e)| Reject {
+                    rejects.extend(refused.into_iter().map(|(p, reason)| Reject {
                         path: relative_key(&p, root),
-                        reason: format!(
-                            "unreadable folder (a symbolic link whose target cannot be read): {e}"
-                        ),
+                        reason,
                     }));
                 }
                 Err(e) => rejects.push(Reject {
@@ -129,8 +151,9 @@ fn dirs_at_depth(
     current
 }
 
-/// The `.png` files of a frame folder sorted by `int(stem)`; non-PNG files are skipped, PNGs without an integer
-/// stem are skipped with a warning.
+/// The `.png` entries of a frame folder sorted by `int(stem)`; non-PNG files are skipped, PNGs without an integer
+/// stem are skipped with a warning. Entries named like frames that are not regular files (a FIFO, a folder, a link
+/// to a device) are listed too, so that reading them rejects the video by name instead of skipping a frame.
 pub fn numbered_pngs(
     dir: &Path,
     key: &str,
@@ -142,7 +165,7 @@ pub fn numbered_pngs(
         let is_png = path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-        if !is_png || !path.is_file() {
+        if !is_png {
             continue;
         }
         let stem = path
@@ -185,6 +208,15 @@ fn read_frames(unit: &Unit, loaded: &mut Loaded) -> Option<(Vec<Frame>, Vec<Stri
         });
         return None;
     }
+    // AVDC's frames are `%02d.png` from 0 on: a missing number is a lost frame, and the video would jump.
+    let numbers: Vec<u64> = files.iter().map(|(n, _)| *n).collect();
+    if let Some(why) = sequence_gap(&numbers, &|i| name_of(&files[i].1)) {
+        loaded.rejects.push(Reject {
+            path: unit.key.clone(),
+            reason: why,
+        });
+        return None;
+    }
     let mut frames = Vec::with_capacity(files.len());
     let mut names = Vec::with_capacity(files.len());
     for (_, path) in &files {
@@ -192,7 +224,7 @@ fn read_frames(unit: &Unit, loaded: &mut Loaded) -> Option<(Vec<Frame>, Vec<Stri
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        match std::fs::read(path) {
+        match read_input_file(path, &unit.root) {
             Ok(bytes) => frames.push(Frame::Encoded(bytes)),
             Err(e) => {
                 loaded.rejects.push(Reject {
@@ -259,7 +291,16 @@ impl SourceReader for MetaworldReader {
         let task_folder = name_of(task_dir);
         let seq = name_of(&unit.path);
         let pkl = unit.path.join("action.pkl");
-        let actions = if pkl.is_file() {
+        // Checked before the pickle reader opens it: a FIFO would block it, a link may lead outside the input.
+        let pkl_there = std::fs::symlink_metadata(&pkl).is_ok();
+        if pkl_there && let Err(e) = check_input_file(&pkl, &unit.root) {
+            loaded.rejects.push(Reject {
+                path: format!("{}/action.pkl", unit.key),
+                reason: e.to_string(),
+            });
+            return loaded;
+        }
+        let actions = if pkl_there {
             match avdc_pickle::load_action_lists(&pkl) {
                 Ok(lists) => match lists.into_iter().next() {
                     Some(first) => Some(first),

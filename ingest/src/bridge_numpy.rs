@@ -1,6 +1,7 @@
 //! Reader `bridge_numpy`: the `out.npy` files of BridgeData's `bridgedata_raw_to_numpy.py` converter.
 //!
-//! Layout (formats.md §1.2): `<task>/{train,val}/out.npy`, each an object `.npy` (`descr '|O'`) whose payload is a
+//! Layout (`docs/formats.md#bridge-numpy`): `<task>/{train,val}/out.npy`, each an object `.npy` (`descr '|O'`) whose
+//! payload is a
 //! protocol-3 pickle of a list of trajectory dicts `{observations, next_observations, actions, terminals,
 //! language}`. Both train and val are read, as AVDC's `SequentialDatasetNp` does. One file is one unit; each
 //! trajectory gives one video per `images<k>` key of its observations:
@@ -27,8 +28,12 @@ use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
 #[derive(Debug, Clone, Default)]
 pub struct BridgeNumpyReader;
 
+/// An entry named `out.npy` that is not a folder. FIFOs, device links and empty files are included, so that
+/// loading rejects them by name ([`crate::input_files::check_input_file`]) instead of skipping them.
 fn is_out_npy(p: &Path) -> bool {
-    p.file_name().is_some_and(|n| n == "out.npy") && p.is_file()
+    p.file_name().is_some_and(|n| n == "out.npy")
+        && std::fs::symlink_metadata(p).is_ok()
+        && !p.is_dir()
 }
 
 /// `out.npy` files directly inside `dir`.
@@ -261,6 +266,13 @@ impl SourceReader for BridgeNumpyReader {
 
     fn load(&self, unit: &Unit) -> Loaded {
         let mut loaded = Loaded::default();
+        if let Err(e) = crate::input_files::check_input_file(&unit.path, &unit.root) {
+            loaded.rejects.push(Reject {
+                path: unit.key.clone(),
+                reason: e.to_string(),
+            });
+            return loaded;
+        }
         let value = match avdc_pickle::load_npy_file(&unit.path) {
             Ok(v) => v,
             Err(e) => {

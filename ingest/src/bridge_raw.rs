@@ -1,6 +1,7 @@
 //! Reader `bridge_raw`: BridgeData V2 raw trajectories as the robot's `RawSaver` writes them.
 //!
-//! Layout (formats.md §1.1): `<task>/<YYYY-MM-DD_HH-MM-SS>/raw/traj_group<G>/traj<N>/` at any depth below the
+//! Layout (`docs/formats.md#bridge-raw`): `<task>/<YYYY-MM-DD_HH-MM-SS>/raw/traj_group<G>/traj<N>/` at any depth
+//! below the
 //! input (the official converters glob a fixed depth, which breaks on `scripted/` and `bridge_data_v1/`; we look
 //! for the `raw/traj_group*/traj*` pattern instead, skipping paths that contain `lmdb`). Each trajectory folder
 //! is one unit and becomes one video per `images<k>/` view:
@@ -27,12 +28,15 @@ use avdc_datasets::{Frame, TextSource, VideoRecord};
 use avdc_pickle::Value;
 
 use crate::avdc::relative_key;
+use crate::input_files::{
+    InputFileError, check_input_file, link_outside, read_input_file, sequence_gap,
+};
 use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
 
 /// Deepest folder nesting searched below an input root (guards against symlink loops).
 pub const MAX_DEPTH: usize = 32;
 
-/// The first dated folder without the one-step camera delay (formats.md §1.1).
+/// The first dated folder without the one-step camera delay (`docs/formats.md#bridge-raw`).
 pub const LATENCY_FIXED_FROM: &str = "2021-07-23";
 
 /// The `bridge_raw` reader.
@@ -65,7 +69,8 @@ fn is_traj_dir(dir: &Path) -> bool {
 
 /// Depth-first walk over the folders below `root` (sorted, at most [`MAX_DEPTH`] deep, each real folder once,
 /// skipping `lmdb` paths).
-/// `visit` returns `true` for folders it takes (they are not descended into); unreadable folders are rejects.
+/// `visit` returns `true` for folders it takes (they are not descended into); unreadable folders, and symbolic
+/// links to folders outside `root` (not followed), are rejects.
 /// Stops early when `stop_after_first` and something was taken.
 pub(crate) fn walk_dirs(
     root: &Path,
@@ -91,11 +96,19 @@ pub(crate) fn walk_dirs(
         }
         match std::fs::read_dir(&dir) {
             Ok(rd) => {
-                let mut subs: Vec<PathBuf> = rd
-                    .flatten()
-                    .map(|e| e.path())
-                    .filter(|p| p.is_dir() && !relative_key(p, root).contains("lmdb"))
-                    .collect();
+                let mut subs: Vec<PathBuf> = Vec::new();
+                for p in rd.flatten().map(|e| e.path()) {
+                    if !p.is_dir() || relative_key(&p, root).contains("lmdb") {
+                        continue;
+                    }
+                    match link_outside(&p, root) {
+                        Some(target) => rejects.push(Reject {
+                            path: relative_key(&p, root),
+                            reason: InputFileError::Outside(target).to_string(),
+                        }),
+                        None => subs.push(p),
+                    }
+                }
                 subs.sort();
                 stack.extend(subs.into_iter().rev().map(|d| (d, depth + 1)));
             }
@@ -142,15 +155,34 @@ pub fn lang_instruction(text: &str) -> Option<String> {
 struct View {
     camera: String,
     files: Vec<PathBuf>,
+    /// A missing or repeated `im_<t>` number: the view is rejected with this reason.
+    gap: Option<String>,
 }
 
-fn views(traj: &Path, key: &str, warnings: &mut Vec<Warning>) -> std::io::Result<Vec<View>> {
-    let mut dirs: Vec<(u64, PathBuf)> = std::fs::read_dir(traj)?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.is_dir())
-        .filter_map(|p| numbered(&name_of(&p), "images").map(|k| (k, p)))
-        .collect();
+/// The views of a trajectory folder. A view folder that is a link leading outside the input is not read (a warning
+/// names it); frame entries that are not regular files are listed, so that reading them rejects the view by name.
+fn views(
+    traj: &Path,
+    root: &Path,
+    key: &str,
+    warnings: &mut Vec<Warning>,
+) -> std::io::Result<Vec<View>> {
+    let mut dirs: Vec<(u64, PathBuf)> = Vec::new();
+    for p in std::fs::read_dir(traj)?.flatten().map(|e| e.path()) {
+        let Some(k) = numbered(&name_of(&p), "images") else {
+            continue;
+        };
+        if !p.is_dir() {
+            continue;
+        }
+        match link_outside(&p, root) {
+            Some(target) => warnings.push(Warning {
+                path: format!("{key}/{}", name_of(&p)),
+                message: InputFileError::Outside(target).to_string(),
+            }),
+            None => dirs.push((k, p)),
+        }
+    }
     dirs.sort();
     let mut out = Vec::new();
     for (_, dir) in dirs {
@@ -165,7 +197,7 @@ fn views(traj: &Path, key: &str, warnings: &mut Vec<Warning>) -> std::io::Result
                 continue;
             };
             match numbered(stem, "im_") {
-                Some(t) if p.is_file() => files.push((t, p)),
+                Some(t) => files.push((t, p)),
                 _ => warnings.push(Warning {
                     path: format!("{key}/{camera}/{name}"),
                     message: "skipped: not an im_<t>.jpg frame".into(),
@@ -173,9 +205,12 @@ fn views(traj: &Path, key: &str, warnings: &mut Vec<Warning>) -> std::io::Result
             }
         }
         files.sort();
+        let numbers: Vec<u64> = files.iter().map(|(t, _)| *t).collect();
+        let gap = sequence_gap(&numbers, &|i| name_of(&files[i].1));
         out.push(View {
             camera,
             files: files.into_iter().map(|(_, p)| p).collect(),
+            gap,
         });
     }
     Ok(out)
@@ -205,14 +240,28 @@ pub(crate) fn rows_f32(v: &Value, file: &Path, what: &str) -> Result<Vec<Vec<f32
     }
 }
 
+/// A pickle that is there must be a regular file inside the input with some bytes (checked before the pickle
+/// reader opens it: a FIFO would block it).
+fn checked_pickle(file: &Path, root: &Path, path: &str) -> Result<(), Reject> {
+    if std::fs::symlink_metadata(file).is_err() {
+        return Ok(());
+    }
+    check_input_file(file, root).map(drop).map_err(|e| Reject {
+        path: path.to_string(),
+        reason: e.to_string(),
+    })
+}
+
 /// `obs_dict.pkl` → `full_state` rows. `Ok(None)` when the file or key is absent (warned).
 fn read_states(
     traj: &Path,
+    root: &Path,
     key: &str,
     loaded: &mut Loaded,
 ) -> Result<Option<Vec<Vec<f32>>>, Reject> {
     let file = traj.join("obs_dict.pkl");
     let path = format!("{key}/obs_dict.pkl");
+    checked_pickle(&file, root, &path)?;
     if !file.is_file() {
         loaded.warnings.push(Warning {
             path,
@@ -241,11 +290,13 @@ fn read_states(
 /// `policy_out.pkl` → one action vector per step. `Ok(None)` when the file is absent (warned).
 fn read_actions(
     traj: &Path,
+    root: &Path,
     key: &str,
     loaded: &mut Loaded,
 ) -> Result<Option<Vec<Vec<f32>>>, Reject> {
     let file = traj.join("policy_out.pkl");
     let path = format!("{key}/policy_out.pkl");
+    checked_pickle(&file, root, &path)?;
     if !file.is_file() {
         loaded.warnings.push(Warning {
             path,
@@ -284,18 +335,21 @@ fn read_actions(
 /// The task text: `lang.txt` instruction, else the task folder with `_` → ` ` (warned).
 fn task_text(
     traj: &Path,
+    root: &Path,
     key: &str,
     task_folder: Option<&str>,
     loaded: &mut Loaded,
 ) -> (String, TextSource) {
     let file = traj.join("lang.txt");
-    let why = match std::fs::read(&file) {
+    let why = match read_input_file(&file, root) {
         Ok(bytes) => match lang_instruction(&String::from_utf8_lossy(&bytes)) {
             Some(text) => return (text, TextSource::LangTxt),
-            None => "lang.txt has no instruction line",
+            None => "lang.txt has no instruction line".to_string(),
         },
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => "missing lang.txt",
-        Err(_) => "unreadable lang.txt",
+        Err(InputFileError::Io(e)) if e.kind() == std::io::ErrorKind::NotFound => {
+            "missing lang.txt".to_string()
+        }
+        Err(e) => format!("unreadable lang.txt ({e})"),
     };
     let folder = task_folder.unwrap_or_default();
     let text = folder.replace('_', " ");
@@ -340,7 +394,7 @@ impl SourceReader for BridgeRawReader {
     fn load(&self, unit: &Unit) -> Loaded {
         let mut loaded = Loaded::default();
         let key = unit.key.clone();
-        let views = match views(&unit.path, &key, &mut loaded.warnings) {
+        let views = match views(&unit.path, &unit.root, &key, &mut loaded.warnings) {
             Ok(v) => v,
             Err(e) => {
                 loaded.rejects.push(Reject {
@@ -365,14 +419,14 @@ impl SourceReader for BridgeRawReader {
                 reason: "empty view: no frames".into(),
             });
         }
-        let states = match read_states(&unit.path, &key, &mut loaded) {
+        let states = match read_states(&unit.path, &unit.root, &key, &mut loaded) {
             Ok(s) => s,
             Err(r) => {
                 loaded.rejects.push(r);
                 return loaded;
             }
         };
-        let actions = match read_actions(&unit.path, &key, &mut loaded) {
+        let actions = match read_actions(&unit.path, &unit.root, &key, &mut loaded) {
             Ok(a) => a,
             Err(r) => {
                 loaded.rejects.push(r);
@@ -380,7 +434,13 @@ impl SourceReader for BridgeRawReader {
             }
         };
         let (task_folder, dated) = task_and_date(&unit.path);
-        let (task, text_source) = task_text(&unit.path, &key, task_folder.as_deref(), &mut loaded);
+        let (task, text_source) = task_text(
+            &unit.path,
+            &unit.root,
+            &key,
+            task_folder.as_deref(),
+            &mut loaded,
+        );
         let latency_shift = dated
             .as_deref()
             .is_some_and(|d| &d[..10] < LATENCY_FIXED_FROM);
@@ -416,11 +476,18 @@ impl SourceReader for BridgeRawReader {
                     message: format!("{} frames, but {} has {n0}", v.files.len(), views[0].camera),
                 });
             }
+            if let Some(why) = &v.gap {
+                loaded.rejects.push(Reject {
+                    path: format!("{key}/{}", v.camera),
+                    reason: why.clone(),
+                });
+                continue;
+            }
             let mut frames = Vec::with_capacity(v.files.len());
             let mut names = Vec::with_capacity(v.files.len());
             let mut failed = None;
             for f in &v.files {
-                match std::fs::read(f) {
+                match read_input_file(f, &unit.root) {
                     Ok(b) => frames.push(Frame::Encoded(b)),
                     Err(e) => {
                         failed = Some(Reject {
@@ -445,7 +512,7 @@ impl SourceReader for BridgeRawReader {
                 task: task.clone(),
                 text_source,
                 camera: v.camera.clone(),
-                // Bridge is recorded at 5 Hz (formats.md §1.1).
+                // Bridge is recorded at 5 Hz (docs/formats.md#bridge-raw).
                 fps: Some(5.0),
                 frames,
                 actions: actions.clone(),

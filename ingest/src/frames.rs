@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 
 use avdc_datasets::{Frame, TextSource, VideoRecord};
 
-use crate::source::{Loaded, Reject, SourceReader, Unit};
+use crate::input_files::{read_input_file, sequence_gap};
+use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
 use crate::videos::{find_files, folder_caption, rel_key};
 
 /// Frame file extensions (lower case).
@@ -66,11 +67,13 @@ pub fn frame_order_key(p: &Path) -> (u8, u64, String) {
     }
 }
 
+/// The entries of `dir` named like frames, in frame order. Entries that are not regular files (a FIFO, a link to a
+/// device) are kept, so that reading them rejects the video by name instead of dropping a frame.
 fn frame_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
         .flatten()
         .map(|e| e.path())
-        .filter(|p| p.is_file() && is_frame_file(p))
+        .filter(|p| is_frame_file(p) && !p.is_dir())
         .collect();
     files.sort_by_cached_key(|p| frame_order_key(p));
     Ok(files)
@@ -135,11 +138,22 @@ impl SourceReader for FramesReader {
             reject(&mut loaded, "no task folder above the frame folder".into());
             return loaded;
         };
+        // Frame folders of other tools may number from 1 or by a stride, so a gap is a note, not a reject.
+        let keys: Vec<(u8, u64, String)> = files.iter().map(|f| frame_order_key(f)).collect();
+        if keys.iter().all(|k| k.0 == 0) {
+            let numbers: Vec<u64> = keys.iter().map(|k| k.1).collect();
+            if let Some(why) = sequence_gap(&numbers, &|i| rel_key(&files[i], &unit.root)) {
+                loaded.warnings.push(Warning {
+                    path: rel.clone(),
+                    message: why,
+                });
+            }
+        }
         let mut frames = Vec::with_capacity(files.len());
         let mut size: Option<(u32, u32, PathBuf)> = None;
         for f in &files {
             let name = rel_key(f, &unit.root);
-            let bytes = match std::fs::read(f) {
+            let bytes = match read_input_file(f, &unit.root) {
                 Ok(b) => b,
                 Err(e) => {
                     reject(&mut loaded, format!("frame {name}: {e}"));

@@ -10,6 +10,7 @@ pub mod bridge_numpy;
 pub mod bridge_raw;
 pub mod captions;
 pub mod frames;
+pub mod input_files;
 pub mod lerobot;
 pub mod pipeline;
 pub mod registry;

@@ -6,7 +6,10 @@
 //!
 //! Auto-detection (no `--format`): every *specific* reader whose `detect` accepts the input is used (one input
 //! may hold several layouts, e.g. AVDC's sample holds `metaworld_dataset/` and `thor_dataset/`); only when no
-//! specific reader matches, the first *generic* one that does (`videos`, then `frames`) is used.
+//! specific reader matches, the first *generic* one that does (`videos`, then `frames`) is used. A reader whose
+//! [`ReaderEntry::claims`] finds its layout's marker file but cannot parse it stops the detection with that error
+//! (a broken LeRobot `meta/info.json` is not a folder of videos), and one that claims an input but cannot run
+//! (ffmpeg missing) says so instead of letting the input go unrecognised.
 
 use std::path::PathBuf;
 
@@ -48,9 +51,17 @@ pub struct ReaderEntry {
     /// Constructor.
     pub construct: Construct,
     /// For readers whose construction is costly (the video readers run `ffmpeg -version`): a cheap layout check
-    /// that auto-detection runs first, so other datasets never pay for the construction.
-    pub claims: Option<fn(&std::path::Path) -> bool>,
+    /// that auto-detection runs first, so other datasets never pay for the construction. `Ok(true)`: the input
+    /// has this layout; `Err(why)`: it has the layout's marker file but the file is broken (detection stops).
+    pub claims: Option<Claims>,
+    /// What the reader looks for, for the message of a run that found nothing.
+    pub looks_for: &'static str,
+    /// The reader runs `ffmpeg`/`ffprobe` (a missing ffmpeg is reported as such).
+    pub needs_ffmpeg: bool,
 }
+
+/// A layout check: `Ok(true)` the input has the layout, `Ok(false)` not, `Err(why)` its marker file is broken.
+pub type Claims = fn(&std::path::Path) -> Result<bool, String>;
 
 impl std::fmt::Debug for ReaderEntry {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -88,30 +99,40 @@ pub const READERS: &[ReaderEntry] = &[
         generic: false,
         construct: |_| Ok(Box::new(MetaworldReader)),
         claims: None,
+        looks_for: "`metaworld_dataset/<task>/<camera>/<seq>/<n>.png` frame folders",
+        needs_ffmpeg: false,
     },
     ReaderEntry {
         name: "ithor",
         generic: false,
         construct: |_| Ok(Box::new(IthorReader)),
         claims: None,
+        looks_for: "`thor_dataset/<Object>/<seq>/frames/<n>.png` frame folders",
+        needs_ffmpeg: false,
     },
     ReaderEntry {
         name: "bridge_raw",
         generic: false,
         construct: |_| Ok(Box::new(crate::bridge_raw::BridgeRawReader)),
         claims: None,
+        looks_for: "Bridge raw trajectories `raw/traj_group<G>/traj<N>/images<k>/im_<t>.jpg`",
+        needs_ffmpeg: false,
     },
     ReaderEntry {
         name: "bridge_numpy",
         generic: false,
         construct: |_| Ok(Box::new(crate::bridge_numpy::BridgeNumpyReader)),
         claims: None,
+        looks_for: "Bridge numpy files `<split>/out.npy`",
+        needs_ffmpeg: false,
     },
     ReaderEntry {
         name: "rlds",
         generic: false,
         construct: |_| Ok(Box::new(RldsReader::new())),
         claims: None,
+        looks_for: "RLDS/TFDS `*.tfrecord*` shards beside their `dataset_info.json`",
+        needs_ffmpeg: false,
     },
     ReaderEntry {
         name: "lerobot",
@@ -122,6 +143,8 @@ pub const READERS: &[ReaderEntry] = &[
                 .map_err(|e| e.to_string())
         },
         claims: Some(crate::lerobot::LerobotReader::looks_like),
+        looks_for: "a LeRobot dataset (`meta/info.json`)",
+        needs_ffmpeg: true,
     },
     ReaderEntry {
         name: "videos",
@@ -131,7 +154,9 @@ pub const READERS: &[ReaderEntry] = &[
                 .map(|r| Box::new(r) as Box<dyn SourceReader>)
                 .map_err(|e| e.to_string())
         },
-        claims: None,
+        claims: Some(crate::videos::VideosReader::claims),
+        looks_for: "video files (mp4, mov, mkv, webm, ...)",
+        needs_ffmpeg: true,
     },
     ReaderEntry {
         name: "frames",
@@ -142,6 +167,8 @@ pub const READERS: &[ReaderEntry] = &[
             })))
         },
         claims: None,
+        looks_for: "folders of png/jpg frame images",
+        needs_ffmpeg: false,
     },
 ];
 

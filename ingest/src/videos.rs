@@ -78,7 +78,10 @@ pub struct VideosReader {
     captions: Option<Captions>,
 }
 
-/// Lists the video files under `root` (or `root` itself), sorted, with unreadable folders as rejects.
+/// Lists the files under `root` (or `root` itself) that `keep` accepts, sorted, with unreadable folders as
+/// rejects. Symbolic links to folders are not followed; an accepted name that is not a regular file inside `root`
+/// with some bytes (a FIFO, a link to a device or outside the input, an empty file) is a reject naming it, never
+/// handed to a decoder that would block on it or read it forever.
 pub fn find_files(root: &Path, keep: &dyn Fn(&Path) -> bool) -> (Vec<PathBuf>, Vec<Reject>) {
     let (mut files, mut rejects) = (Vec::new(), Vec::new());
     if root.is_file() {
@@ -110,7 +113,15 @@ pub fn find_files(root: &Path, keep: &dyn Fn(&Path) -> bool) -> (Vec<PathBuf>, V
             }
             match entry.file_type() {
                 Ok(t) if t.is_dir() => stack.push(p),
-                Ok(_) if p.is_file() && keep(&p) => files.push(p),
+                Ok(_) if keep(&p) && !p.is_dir() => {
+                    match crate::input_files::check_input_file(&p, root) {
+                        Ok(_) => files.push(p),
+                        Err(e) => rejects.push(Reject {
+                            path: rel_key(&p, root),
+                            reason: e.to_string(),
+                        }),
+                    }
+                }
                 _ => {}
             }
         }
@@ -143,6 +154,11 @@ impl VideosReader {
         config.transform.validate()?;
         let captions = config.captions.as_deref().map(Captions::load).transpose()?;
         Ok(VideosReader { config, captions })
+    }
+
+    /// Whether `root` holds video files (cheap: names and file types, no ffmpeg), for auto-detection.
+    pub fn claims(root: &Path) -> Result<bool, String> {
+        Ok(!find_files(root, &is_video_file).0.is_empty())
     }
 
     /// The configuration.

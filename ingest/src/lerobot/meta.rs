@@ -185,7 +185,28 @@ impl Meta {
             .and_then(Value::as_str)
             .unwrap_or("")
             .to_string();
-        let fps = info.get("fps").and_then(Value::as_f64);
+        // A value that is there must make sense: a string, zero or a negative rate would be recorded as the
+        // videos' rate (or silently dropped) and break every consumer that divides by it.
+        let fps = match info.get("fps") {
+            None | Some(Value::Null) => None,
+            Some(v) => match v.as_f64() {
+                Some(f) if f.is_finite() && f > 0.0 => Some(f),
+                _ => {
+                    return Err(LerobotError::meta(
+                        &info_path,
+                        format!("`fps` is {v}, not a positive number of frames per second"),
+                    ));
+                }
+            },
+        };
+        if let Some(v) = info.get("chunks_size")
+            && v.as_i64().is_none_or(|n| n < 1)
+        {
+            return Err(LerobotError::meta(
+                &info_path,
+                format!("`chunks_size` is {v}, not a whole number of at least 1"),
+            ));
+        }
         let video_keys: Vec<String> = info
             .get("features")
             .and_then(Value::as_object)
@@ -228,8 +249,7 @@ impl Meta {
             .info
             .get("chunks_size")
             .and_then(Value::as_i64)
-            .unwrap_or(1000)
-            .max(1);
+            .unwrap_or(1000);
         let data_tpl = template(&self.info, "data_path", &info_path)?.to_string();
         let video_tpl = self
             .info
@@ -501,5 +521,40 @@ mod tests {
         );
         assert!(safe_relative("../x").is_err());
         assert!(safe_relative("/etc/x").is_err());
+    }
+
+    /// `fps` must be a positive number and `chunks_size` a whole number ≥ 1; each bad value is an error naming
+    /// meta/info.json and the key (these used to pass: a string fps was dropped, chunks_size 0 became 1).
+    #[test]
+    fn fps_and_chunks_size_are_validated() {
+        let src = avdc_testdata::data("lerobot-v21-sample").join("meta");
+        let tmp = tempfile::tempdir().unwrap();
+        let meta = tmp.path().join("meta");
+        std::fs::create_dir_all(&meta).unwrap();
+        for e in std::fs::read_dir(&src).unwrap().flatten() {
+            std::fs::copy(e.path(), meta.join(e.file_name())).unwrap();
+        }
+        let info: Value =
+            serde_json::from_str(&std::fs::read_to_string(src.join("info.json")).unwrap()).unwrap();
+        assert!(Meta::load(tmp.path()).is_ok());
+        let cases = [
+            ("fps", serde_json::json!("abc")),
+            ("fps", serde_json::json!(0)),
+            ("fps", serde_json::json!(-30)),
+            ("chunks_size", serde_json::json!(0)),
+            ("chunks_size", serde_json::json!(-30)),
+            ("chunks_size", serde_json::json!("abc")),
+            ("chunks_size", serde_json::json!(2.5)),
+        ];
+        for (key, value) in cases {
+            let mut bad = info.clone();
+            bad[key] = value.clone();
+            std::fs::write(meta.join("info.json"), bad.to_string()).unwrap();
+            let err = Meta::load(tmp.path()).unwrap_err().to_string();
+            assert!(
+                err.contains("meta/info.json") && err.contains(&format!("`{key}` is {value}")),
+                "{key} = {value}: {err}"
+            );
+        }
     }
 }

@@ -1,7 +1,8 @@
 //! LeRobot datasets: reader `lerobot` (import of v2.1 and v3.0) and [`export::export_lerobot`] (v3.0).
 //!
 //! Why: LeRobot is the community format for robot demonstrations (BridgeData V2 is published in it), so users
-//! arrive with it and want to take our datasets back to its tools. Import follows `formats.md` §3: paths always
+//! arrive with it and want to take our datasets back to its tools. Import follows `docs/formats.md#lerobot`: paths
+//! always
 //! from the info.json templates; each camera of each episode becomes one video (decoded by ffmpeg, for v3.0
 //! between the episode's `from_timestamp`/`to_timestamp` in the shared mp4); `observation.state` / `action`
 //! become states / actions; the task text comes from the episode's `tasks` (else the rows' `task_index` in the
@@ -84,12 +85,28 @@ pub struct LerobotReader {
 
 impl LerobotReader {
     /// Whether `root` has a LerobotDataset `meta/info.json` (with `codebase_version` and `data_path`).
-    pub fn looks_like(root: &Path) -> bool {
+    ///
+    /// `Err` when `meta/info.json` is there but is not such a file (unreadable, not JSON, not an object with
+    /// those keys): the folder is then a LeRobot dataset with broken metadata, and auto-detection must say so
+    /// rather than fall back to reading its mp4 files as plain videos.
+    pub fn looks_like(root: &Path) -> Result<bool, String> {
         let info = root.join("meta/info.json");
-        std::fs::read_to_string(info)
-            .ok()
-            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
-            .is_some_and(|v| v.get("codebase_version").is_some() && v.get("data_path").is_some())
+        if std::fs::symlink_metadata(&info).is_err() {
+            return Ok(false);
+        }
+        let bytes = crate::input_files::read_input_file(&info, root)
+            .map_err(|e| format!("{}: {e}", info.display()))?;
+        let v: Value = serde_json::from_slice(&bytes)
+            .map_err(|e| format!("{}: not valid JSON: {e}", info.display()))?;
+        for key in ["codebase_version", "data_path"] {
+            if v.get(key).is_none() {
+                return Err(format!(
+                    "{}: not LeRobot metadata: no `{key}` key",
+                    info.display()
+                ));
+            }
+        }
+        Ok(true)
     }
 
     /// Checks that ffmpeg/ffprobe run and validates the video options (captions are not used).
@@ -196,7 +213,7 @@ impl SourceReader for LerobotReader {
     }
 
     fn detect(&self, root: &Path) -> bool {
-        Self::looks_like(root)
+        Self::looks_like(root).unwrap_or(false)
     }
 
     fn discover(&self, root: &Path) -> (Vec<Unit>, Vec<Reject>) {
@@ -214,6 +231,24 @@ impl SourceReader for LerobotReader {
         };
         let (mut units, mut rejects) = (Vec::new(), Vec::new());
         for ep in &meta.episodes {
+            // Files that are there but must not be read: a FIFO would block ffmpeg, a link may lead outside
+            // the dataset folder, a zero-byte file is no footage.
+            let refused: Vec<String> = std::iter::once(&ep.data_file)
+                .chain(ep.cameras.iter().map(|c| &c.file))
+                .filter_map(|f| {
+                    let p = meta.root.join(f);
+                    std::fs::symlink_metadata(&p).ok()?;
+                    let e = crate::input_files::check_input_file(&p, &meta.root).err()?;
+                    Some(format!("{}: {e}", f.display()))
+                })
+                .collect();
+            if !refused.is_empty() {
+                rejects.push(Reject {
+                    path: reject_path(root, ep.index, None),
+                    reason: format!("episode {}: {}", ep.index, refused.join("; ")),
+                });
+                continue;
+            }
             let mut missing = Vec::new();
             if !meta.root.join(&ep.data_file).is_file() {
                 missing.push(ep.data_file.display().to_string());

@@ -10,7 +10,7 @@
 //! - **`jobs` CPUs, not more.** No thread of its own writes: with one job the calling thread loads, processes
 //!   and writes each unit, so a one-CPU job-array slot is not oversubscribed; with more, the pool thread that
 //!   parks the next unit in order writes it (`work.rs` says why; the writer's sha256, copies and writes are
-//!   ~12% of a core on passthrough ingest).
+//!   a real share of a core on passthrough ingest: `docs/benchmarks.md#history-ingest`).
 //! - **Kill safety.** Shards are written as `*.arrow.tmp` and renamed; `progress.json` is rewritten after each
 //!   shard; `manifest.json` is written last. A folder without a manifest is unfinished and every reader refuses it.
 //! - **Resume.** `--resume` re-verifies the shards listed in `progress.json` by sha256 and continues after the last
@@ -19,6 +19,9 @@
 //!   of the parts in order lists the same videos in the same order as one run.
 //! - **Bad input is data, not a crash.** A reader or the frame check rejects a video with a reason naming the file;
 //!   rejects go to the manifest and to the exit code; `--strict` stops at the first instead.
+//! - **Nothing found is not a success.** A run that writes no video (empty input, wrong `--format`, every input
+//!   rejected) fails saying what it looked for and what it found, and leaves no dataset behind; a run that fails
+//!   removes its temporary files (a half-written shard on a full disk would keep it full).
 
 pub mod process;
 pub mod state;
@@ -123,6 +126,39 @@ pub enum IngestError {
     /// No reader recognises an input.
     #[error("{}: no reader recognises this input (formats: {}); pass --format", .0.display(), registry::names().join(", "))]
     Undetected(PathBuf),
+    /// An input holds a layout's marker file that cannot be parsed (e.g. a broken LeRobot `meta/info.json`).
+    #[error("{}: looks like a `{reader}` dataset, but {reason}", input.display())]
+    BrokenMarker {
+        /// The input.
+        input: PathBuf,
+        /// The reader whose marker it is.
+        reader: String,
+        /// The file and what is wrong with it.
+        reason: String,
+    },
+    /// An input needs ffmpeg (videos, LeRobot) and ffmpeg cannot be run.
+    #[error("{}: ffmpeg is needed for this input (apt-get install ffmpeg): reader `{reader}`: {reason}", input.display())]
+    NeedsFfmpeg {
+        /// The input.
+        input: PathBuf,
+        /// The reader that would read it.
+        reader: String,
+        /// Why ffmpeg cannot be run.
+        reason: String,
+    },
+    /// The run found nothing to write: an empty folder, the wrong `--format`, or every input rejected. No dataset is
+    /// written (an empty "complete" one would block reusing the folder and look like a success).
+    #[error("no videos were written: {looked}; found {found}")]
+    Nothing {
+        /// What was looked for, and where.
+        looked: String,
+        /// What was found.
+        found: String,
+        /// The rejects, each naming its input (the exit code is 4 when there are any).
+        rejects: Vec<Reject>,
+        /// The notes gathered on the way.
+        warnings: Vec<crate::source::Warning>,
+    },
     /// A reader could not be constructed.
     #[error("reader `{name}`: {reason}")]
     Reader {
@@ -165,6 +201,8 @@ pub struct IngestReport {
     pub resumed_shards: usize,
     /// Readers used, per input.
     pub formats: Vec<(PathBuf, Vec<String>)>,
+    /// `--resume` found the dataset already complete and did nothing.
+    pub already_complete: bool,
 }
 
 impl IngestReport {
@@ -249,10 +287,17 @@ fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
         }
         let construct = |i: usize| -> Result<Box<dyn SourceReader>, IngestError> {
             let e = &registry::READERS[i];
-            (e.construct)(&cfg.reader).map_err(|reason| IngestError::Reader {
-                name: e.name.into(),
-                reason,
-            })
+            (e.construct)(&cfg.reader).map_err(|reason| construct_error(input, e, reason))
+        };
+        let claims = |e: &registry::ReaderEntry| -> Result<Option<bool>, IngestError> {
+            e.claims
+                .map(|claims| claims(input))
+                .transpose()
+                .map_err(|reason| IngestError::BrokenMarker {
+                    input: input.clone(),
+                    reader: e.name.into(),
+                    reason,
+                })
         };
         let mut readers: Readers = Vec::new();
         if let Some(f) = &cfg.format {
@@ -260,6 +305,7 @@ fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
                 .iter()
                 .position(|e| e.name == f)
                 .ok_or_else(|| IngestError::Usage(format!("--format {f}")))?;
+            claims(&registry::READERS[i])?;
             readers.push((i, construct(i)?));
         } else {
             for generic in [false, true] {
@@ -268,17 +314,24 @@ fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
                     .enumerate()
                     .filter(|(_, e)| e.generic == generic)
                 {
-                    if e.claims.is_some_and(|claims| !claims(input)) {
+                    let claimed = claims(e)?;
+                    if claimed == Some(false) {
                         continue;
                     }
-                    // A reader that cannot be built (e.g. ffmpeg missing) cannot claim an input.
-                    if let Ok(r) = (e.construct)(&cfg.reader)
-                        && r.detect(input)
-                    {
-                        readers.push((i, r));
-                        if generic {
-                            break;
+                    match (e.construct)(&cfg.reader) {
+                        Ok(r) if r.detect(input) => {
+                            readers.push((i, r));
+                            if generic {
+                                break;
+                            }
                         }
+                        Ok(_) => {}
+                        // The input has the reader's layout, but the reader cannot run (e.g. ffmpeg missing):
+                        // saying so beats "no reader recognises this input".
+                        Err(reason) if claimed == Some(true) => {
+                            return Err(construct_error(input, e, reason));
+                        }
+                        Err(_) => {}
                     }
                 }
                 if !readers.is_empty() {
@@ -287,11 +340,44 @@ fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
             }
         }
         if readers.is_empty() {
+            let empty = fs::read_dir(input).is_ok_and(|mut d| {
+                d.all(|e| e.is_ok_and(|e| e.file_name().as_encoded_bytes().starts_with(b".")))
+            });
+            if empty {
+                return Err(IngestError::Nothing {
+                    looked: format!(
+                        "looked for any of the formats ({}) in {}",
+                        registry::names().join(", "),
+                        input.display()
+                    ),
+                    found: "an empty folder".into(),
+                    rejects: vec![],
+                    warnings: vec![],
+                });
+            }
             return Err(IngestError::Undetected(input.clone()));
         }
         out.push(readers);
     }
     Ok(out)
+}
+
+/// The error of a reader that cannot be constructed for `input`: [`IngestError::NeedsFfmpeg`] when it is a video
+/// reader and ffmpeg cannot be run, else [`IngestError::Reader`].
+fn construct_error(input: &Path, e: &registry::ReaderEntry, reason: String) -> IngestError {
+    if e.needs_ffmpeg
+        && let Err(why) = crate::video::check_programs()
+    {
+        return IngestError::NeedsFfmpeg {
+            input: input.to_path_buf(),
+            reader: e.name.into(),
+            reason: why.to_string(),
+        };
+    }
+    IngestError::Reader {
+        name: e.name.into(),
+        reason,
+    }
 }
 
 /// The configuration as recorded in the manifest (and digested for resume): everything that shapes the output.
@@ -311,8 +397,18 @@ fn digest(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
 }
 
-/// Prepares the output folder: lock, refuse foreign states, and return the resume record (if resuming).
-fn prepare_out(cfg: &IngestConfig) -> Result<(File, Option<Progress>), IngestError> {
+/// What [`prepare_out`] found in the output folder.
+enum OutState {
+    /// Empty (or a fresh start).
+    Fresh,
+    /// An unfinished ingest to continue.
+    Resume(Progress),
+    /// `--resume` on a finished dataset: there is nothing to do.
+    Complete,
+}
+
+/// Prepares the output folder: lock, refuse foreign states, and say what is there.
+fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState), IngestError> {
     let out = &cfg.out;
     fs::create_dir_all(out).map_err(io_err(out))?;
     let lock_path = out.join(LOCK_FILE);
@@ -333,6 +429,9 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, Option<Progress>), IngestErr
         }
     }
     if out.join(MANIFEST_FILE).exists() {
+        if cfg.resume {
+            return Ok((lock, OutState::Complete));
+        }
         return Err(IngestError::Output {
             path: out.clone(),
             reason: "already holds a complete dataset (manifest.json); choose another --out or remove it".into(),
@@ -359,7 +458,7 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, Option<Progress>), IngestErr
                 ),
             });
         }
-        return Ok((lock, None));
+        return Ok((lock, OutState::Fresh));
     }
     if let Some(n) = leftovers.iter().find(|n| !ours(n)) {
         return Err(IngestError::Output {
@@ -376,7 +475,40 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, Option<Progress>), IngestErr
         path: out.clone(),
         reason,
     })?;
-    Ok((lock, progress))
+    Ok((lock, progress.map_or(OutState::Fresh, OutState::Resume)))
+}
+
+/// Removes the temporary files of this run after it failed: a half-written shard must not keep the disk full
+/// (the run that failed on a full disk would otherwise leave its megabytes behind), and it is never complete.
+fn remove_temporaries(out: &Path) {
+    let Ok(entries) = fs::read_dir(out) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if e.file_name().as_encoded_bytes().ends_with(b".tmp") {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Units whose path below the input is not valid UTF-8 become rejects naming them: ids and paths in a dataset
+/// are UTF-8, and the lossy spelling (U+FFFD for each bad byte) could make two distinct folders one `video_id`.
+fn refuse_non_utf8(units: &mut Vec<(&dyn SourceReader, Unit)>, rejects: &mut Vec<Reject>) {
+    units.retain(|(_, u)| {
+        let rel = u.path.strip_prefix(&u.root).unwrap_or(&u.path);
+        if rel.to_str().is_some() {
+            return true;
+        }
+        rejects.push(Reject {
+            path: u.key.clone(),
+            reason: format!(
+                "name is not valid UTF-8 ({:?}); dataset ids are UTF-8 and a lossy spelling could collide with \
+                 another folder's, so it is not ingested: rename it",
+                rel.as_os_str()
+            ),
+        });
+        false
+    });
 }
 
 /// Keeps the longest prefix of `progress.shards` whose files verify by size and sha256; removes other shard files.
@@ -440,6 +572,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             units.extend(us.into_iter().map(|u| (r.as_ref(), u)));
         }
     }
+    refuse_non_utf8(&mut units, &mut discovery_rejects);
+    let found_units = units.len();
     let range = part_range(units.len(), cfg.shard_of);
     let units = &units[range];
     if cfg.strict
@@ -453,7 +587,69 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     let keys: Vec<&str> = units.iter().map(|(_, u)| u.key.as_str()).collect();
     let units_digest = digest(keys.join("\n").as_bytes());
 
-    let (_lock, previous) = prepare_out(cfg)?;
+    let (_lock, state) = prepare_out(cfg)?;
+    if let OutState::Complete = state {
+        let manifest = Manifest::read(&cfg.out)?;
+        if manifest.config != config {
+            return Err(IngestError::Output {
+                path: cfg.out.clone(),
+                reason: "--resume: this complete dataset was made from other inputs or options"
+                    .into(),
+            });
+        }
+        return Ok(IngestReport {
+            manifest,
+            resumed_shards: 0,
+            formats,
+            already_complete: true,
+        });
+    }
+    let previous = match state {
+        OutState::Resume(p) => Some(p),
+        _ => None,
+    };
+    let run = Run {
+        units,
+        found_units,
+        discovery_rejects,
+        formats,
+        config,
+        config_digest,
+        units_digest,
+    };
+    let result = write_dataset(cfg, run, previous);
+    if result.is_err() {
+        remove_temporaries(&cfg.out);
+    }
+    result
+}
+
+/// What discovery produced, handed to [`write_dataset`].
+struct Run<'a> {
+    units: &'a [(&'a dyn SourceReader, Unit)],
+    found_units: usize,
+    discovery_rejects: Vec<Reject>,
+    formats: Vec<(PathBuf, Vec<String>)>,
+    config: serde_json::Value,
+    config_digest: String,
+    units_digest: String,
+}
+
+/// The writing half of [`ingest`], in the locked output folder.
+fn write_dataset(
+    cfg: &IngestConfig,
+    run: Run<'_>,
+    previous: Option<Progress>,
+) -> Result<IngestReport, IngestError> {
+    let Run {
+        units,
+        found_units,
+        discovery_rejects,
+        formats,
+        config,
+        config_digest,
+        units_digest,
+    } = run;
     let mut progress = match previous {
         Some(mut p) => {
             if p.config_digest != config_digest || p.units_digest != units_digest {
@@ -583,6 +779,18 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             warnings: progress.warnings.len(),
         });
     }
+    if metas.is_empty() {
+        // Nothing to write a dataset of: no manifest, no shard, no resume record, so the folder can be reused.
+        for d in &progress.shards {
+            let p = cfg.out.join(&d.entry.file);
+            fs::remove_file(&p).map_err(io_err(&p))?;
+        }
+        let progress_path = cfg.out.join(PROGRESS_FILE);
+        if progress_path.exists() {
+            fs::remove_file(&progress_path).map_err(io_err(&progress_path))?;
+        }
+        return Err(nothing(cfg, &formats, found_units, units.len(), &progress));
+    }
     let shards: Vec<ShardEntry> = progress.shards.iter().map(|d| d.entry.clone()).collect();
     let manifest = Manifest {
         part: cfg.shard_of.map(|(index, count)| PartInfo { index, count }),
@@ -602,7 +810,54 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         manifest,
         resumed_shards,
         formats,
+        already_complete: false,
     })
+}
+
+/// The error of a run that wrote no video: what was looked for (readers and inputs) and what was found.
+fn nothing(
+    cfg: &IngestConfig,
+    formats: &[(PathBuf, Vec<String>)],
+    found_units: usize,
+    part_units: usize,
+    progress: &Progress,
+) -> IngestError {
+    let looked: Vec<String> = formats
+        .iter()
+        .map(|(input, names)| {
+            let what: Vec<String> = names
+                .iter()
+                .map(|n| match registry::find(n) {
+                    Some(e) => format!("{} (`{n}`)", e.looks_for),
+                    None => format!("`{n}`"),
+                })
+                .collect();
+            format!("looked for {} in {}", what.join(" and "), input.display())
+        })
+        .collect();
+    let mut found = format!(
+        "{found_units} units to load{}",
+        match cfg.shard_of {
+            Some((i, n)) => format!(" ({part_units} in part {i}/{n})"),
+            None => String::new(),
+        }
+    );
+    let rejects = progress.rejects.len();
+    if rejects > 0 {
+        found.push_str(&format!(
+            ", and {rejects} rejected inputs (listed above); every input was rejected"
+        ));
+    } else if found_units == 0 {
+        found.push_str(
+            ": the input holds nothing in this layout (pass --format for another, or check the path)",
+        );
+    }
+    IngestError::Nothing {
+        looked: looked.join("; "),
+        found,
+        rejects: progress.rejects.clone(),
+        warnings: progress.warnings.clone(),
+    }
 }
 
 #[cfg(test)]
