@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use image::RgbImage;
 use sha2::{Digest, Sha256};
 
-use crate::manifest::Manifest;
+use crate::manifest::{Manifest, ShardEntry};
 use crate::schema::Codec;
 use crate::shard::{FrameBytes, RowView, ShardError, ShardReader, VideoMeta, file_sha256};
 
@@ -31,46 +31,52 @@ impl Dataset {
     /// Checksums are not recomputed here (see [`Dataset::verify_checksums`]).
     pub fn open(dir: &Path) -> Result<Dataset, ShardError> {
         let manifest = Manifest::read(dir)?;
-        let mut shards = Vec::with_capacity(manifest.shards.len());
-        let mut metas = Vec::with_capacity(manifest.videos as usize);
-        let mut starts = Vec::with_capacity(manifest.shards.len() + 1);
+        let mut parts = Vec::with_capacity(manifest.shards.len());
         for entry in &manifest.shards {
-            let path = dir.join(&entry.file);
-            let reader = ShardReader::open(&path)?;
-            let size = reader.mapped().len() as u64;
-            if reader.len() as u64 != entry.rows || size != entry.bytes {
-                return Err(ShardError::Mismatch {
-                    path,
-                    reason: format!(
-                        "manifest says {} rows / {} bytes, file has {} rows / {size} bytes",
-                        entry.rows,
-                        entry.bytes,
-                        reader.len()
-                    ),
-                });
+            parts.push(open_shard(dir, entry)?);
+        }
+        Ok(Dataset::from_parts(dir, manifest, parts))
+    }
+
+    /// Like [`Dataset::open`], but a shard that cannot be opened (missing, truncated, corrupt footer, rows or
+    /// codec that disagree with the manifest, unreadable metadata) is left out of the view and reported instead
+    /// of stopping at the first one: one message per such shard, naming its file. The view then holds only the
+    /// shards that opened (global indices of the shards after a left-out one shift down); `avdc-data verify`
+    /// uses it to check everything it can. Fails only when the manifest itself cannot be read.
+    pub fn open_lenient(dir: &Path) -> Result<(Dataset, Vec<String>), ShardError> {
+        let manifest = Manifest::read(dir)?;
+        let mut parts = Vec::with_capacity(manifest.shards.len());
+        let mut problems = Vec::new();
+        for entry in &manifest.shards {
+            match open_shard(dir, entry) {
+                Ok(p) => parts.push(p),
+                Err(e) => problems.push(e.to_string()),
             }
-            if !reader.codec().same_kind(entry.codec) {
-                return Err(ShardError::Mismatch {
-                    path,
-                    reason: format!(
-                        "manifest says codec {}, file says {}",
-                        entry.codec.name(),
-                        reader.codec().name()
-                    ),
-                });
-            }
+        }
+        Ok((Dataset::from_parts(dir, manifest, parts), problems))
+    }
+
+    fn from_parts(
+        dir: &Path,
+        manifest: Manifest,
+        parts: Vec<(ShardReader, Vec<VideoMeta>)>,
+    ) -> Dataset {
+        let mut shards = Vec::with_capacity(parts.len());
+        let mut metas = Vec::with_capacity(manifest.videos as usize);
+        let mut starts = Vec::with_capacity(parts.len() + 1);
+        for (reader, m) in parts {
             starts.push(metas.len() as u64);
-            metas.extend(reader.all_meta()?);
+            metas.extend(m);
             shards.push(reader);
         }
         starts.push(metas.len() as u64);
-        Ok(Dataset {
+        Dataset {
             dir: dir.to_path_buf(),
             manifest,
             shards,
             metas,
             starts,
-        })
+        }
     }
 
     /// The dataset folder.
@@ -144,6 +150,18 @@ impl Dataset {
         }
         let s = self.starts.partition_point(|&st| st <= i as u64) - 1;
         Ok((s, i - self.starts[s] as usize))
+    }
+
+    /// Where video `i` lies, for messages: `<shard file> row <r>, video <i> (`<video_id>`)`.
+    pub fn location(&self, i: usize) -> String {
+        match (self.locate(i), self.metas.get(i)) {
+            (Ok((s, r)), Some(m)) => format!(
+                "{} row {r}, video {i} (`{}`)",
+                self.shards[s].path().display(),
+                m.video_id
+            ),
+            _ => format!("video {i}"),
+        }
     }
 
     /// Codec of the shard holding video `i`.
@@ -244,6 +262,37 @@ impl Dataset {
     pub fn stats(&self) -> crate::manifest::Stats {
         stats_of(&self.metas, &self.manifest)
     }
+}
+
+/// Opens one shard listed in the manifest and reads its metadata, checking rows, size and codec against the
+/// manifest entry.
+fn open_shard(dir: &Path, entry: &ShardEntry) -> Result<(ShardReader, Vec<VideoMeta>), ShardError> {
+    let path = dir.join(&entry.file);
+    let reader = ShardReader::open(&path)?;
+    let size = reader.mapped().len() as u64;
+    if reader.len() as u64 != entry.rows || size != entry.bytes {
+        return Err(ShardError::Mismatch {
+            path,
+            reason: format!(
+                "manifest says {} rows / {} bytes, file has {} rows / {size} bytes",
+                entry.rows,
+                entry.bytes,
+                reader.len()
+            ),
+        });
+    }
+    if !reader.codec().same_kind(entry.codec) {
+        return Err(ShardError::Mismatch {
+            path,
+            reason: format!(
+                "manifest says codec {}, file says {}",
+                entry.codec.name(),
+                reader.codec().name()
+            ),
+        });
+    }
+    let metas = reader.all_meta()?;
+    Ok((reader, metas))
 }
 
 /// Counts over row metadata and a manifest.

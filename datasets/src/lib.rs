@@ -9,6 +9,7 @@
 
 pub mod codec;
 pub mod dataset;
+pub mod integrity;
 pub mod loader;
 pub mod manifest;
 pub mod record;

@@ -84,10 +84,12 @@ pub enum LoaderError {
         source: ShardError,
     },
     /// A stored frame failed to decode.
-    #[error("video {video} frame {frame}: {source}")]
+    #[error("{at} frame {frame}: {source}")]
     Decode {
         /// Global video index.
         video: usize,
+        /// Where the video lies: shard file, row, video index and id ([`crate::Dataset::location`]).
+        at: String,
         /// Frame index.
         frame: usize,
         /// The codec error.

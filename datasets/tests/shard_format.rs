@@ -257,6 +257,68 @@ fn unfinished_or_damaged_folders_are_refused() {
     assert!(Dataset::open(dir.path()).is_err());
 }
 
+/// `check_shards` hashes every shard against the manifest on several threads and records each result by size
+/// and modification time: a second check takes all of them from the cache, a shard rewritten since (same size,
+/// one byte flipped) is hashed again and named, a deleted one is named without hashing. `open_lenient` leaves a
+/// shard that does not open out of the view and names it, instead of stopping at it.
+#[test]
+fn shard_checks_are_cached_by_size_and_mtime_and_lenient_open_names_each_bad_shard() {
+    use avdc_datasets::integrity::check_shards;
+
+    let dir = tempfile::tempdir().unwrap();
+    let recs: Vec<_> = (0..4)
+        .map(|i| (record(i, 2, Codec::Png), Codec::Png))
+        .collect();
+    let shards = write_dataset(dir.path(), &recs, 10);
+    assert_eq!(shards.len(), 4);
+    let m = Manifest::read(dir.path()).unwrap();
+    let cache = dir.path().join("checks.json");
+
+    let r = check_shards(dir.path(), &m, Some(&cache), 3);
+    assert_eq!((r.hashed, r.cached, r.damaged.len()), (4, 0, 0), "{r:?}");
+    let r = check_shards(dir.path(), &m, Some(&cache), 3);
+    assert_eq!((r.hashed, r.cached, r.damaged.len()), (0, 4, 0), "{r:?}");
+
+    let victim = dir.path().join(&shards[2].file);
+    let mut bytes = std::fs::read(&victim).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0xFF;
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    std::fs::write(&victim, &bytes).unwrap();
+    std::fs::remove_file(dir.path().join(&shards[3].file)).unwrap();
+    let r = check_shards(dir.path(), &m, Some(&cache), 3);
+    assert_eq!((r.hashed, r.cached), (1, 2), "{r:?}");
+    assert_eq!(r.damaged.len(), 2, "{r:?}");
+    assert!(r.damaged[0].path.ends_with(&shards[2].file), "{r:?}");
+    assert!(r.damaged[0].what.contains("sha256"), "{r:?}");
+    assert!(r.damaged[1].path.ends_with(&shards[3].file), "{r:?}");
+    // Without the cache the same damage is found by hashing everything that is there.
+    let r = check_shards(dir.path(), &m, None, 1);
+    assert_eq!((r.hashed, r.cached, r.damaged.len()), (3, 0, 2), "{r:?}");
+
+    // Shard 0 truncated, shard 3 missing: both named, the two others still open.
+    let first = dir.path().join(&shards[0].file);
+    let len = std::fs::metadata(&first).unwrap().len();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&first)
+        .unwrap()
+        .set_len(len / 2)
+        .unwrap();
+    assert!(Dataset::open(dir.path()).is_err());
+    let (ds, problems) = Dataset::open_lenient(dir.path()).unwrap();
+    assert_eq!(problems.len(), 2, "{problems:?}");
+    assert!(problems[0].contains(&shards[0].file), "{problems:?}");
+    assert!(problems[1].contains(&shards[3].file), "{problems:?}");
+    assert_eq!(ds.len(), 2);
+    assert_eq!(ds.meta(0).unwrap().video_id, "vid-1");
+    assert!(
+        ds.location(1).contains(&shards[2].file),
+        "{}",
+        ds.location(1)
+    );
+}
+
 #[test]
 fn schema_fingerprint_is_stable_and_checked() {
     let png = schema::shard_schema(Codec::Png);

@@ -101,6 +101,7 @@ pub fn time_decode_limit(
         for &t in idx {
             let img = row.decode_frame(t).map_err(|source| LoaderError::Decode {
                 video: *video,
+                at: dataset.location(*video),
                 frame: t,
                 source,
             })?;

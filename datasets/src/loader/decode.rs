@@ -86,6 +86,7 @@ pub(crate) fn fill_sample_cached(
             for &t in &spec.indices {
                 let img = row.decode_frame(t).map_err(|source| LoaderError::Decode {
                     video,
+                    at: dataset.location(video),
                     frame: t,
                     source,
                 })?;
@@ -164,8 +165,9 @@ pub(crate) fn fill_sample(
         };
         match codec {
             Codec::Raw => {
-                let view = RgbView::packed(bytes, w, h).ok_or(LoaderError::Decode {
+                let view = RgbView::packed(bytes, w, h).ok_or_else(|| LoaderError::Decode {
                     video,
+                    at: dataset.location(video),
                     frame: t,
                     source: codec::CodecError::RawLength {
                         len: bytes.len(),
@@ -180,6 +182,7 @@ pub(crate) fn fill_sample(
             Codec::Png | Codec::Jpeg { .. } => {
                 let img = codec::decode_rgb8(bytes).map_err(|source| LoaderError::Decode {
                     video,
+                    at: dataset.location(video),
                     frame: t,
                     source,
                 })?;
