@@ -11,7 +11,9 @@ use avdc_ingest::rlds::writer::{
     TfdsSplit, bridge_example, bridge_features_json, write_bridge_dataset, write_tfds_dataset,
 };
 use avdc_ingest::source::{Loaded, SourceReader};
-use rlds_common::{record_offsets, three_episodes};
+use rlds_common::{
+    derived_folder, edit_info, load_all, real_sample_root, record_offsets, three_episodes,
+};
 
 const SHARD: &str = "bridge_dataset-train.tfrecord-00000-of-00001";
 
@@ -178,6 +180,10 @@ fn garbage_protobuf_rejects_that_episode() {
         ]));
         b.extend(framed(b"\x0a\x7fnot a protobuf"));
         b.extend(framed(b""));
+    });
+    // The shard now holds 6 records: say so in dataset_info.json (else the count mismatch is a reject too).
+    edit_info(tmp.path(), |info| {
+        info["splits"][0]["shardLengths"] = serde_json::json!(["6"]);
     });
     let loaded = load(tmp.path());
     assert_eq!(loaded.videos.len(), 6);
@@ -347,25 +353,219 @@ fn streaming_reader_reports_offsets() {
 }
 
 #[test]
-fn shard_length_mismatch_with_dataset_info_is_a_warning() {
+fn shard_length_mismatch_with_dataset_info_is_a_reject_naming_the_shard() {
     let tmp = tempfile::tempdir().unwrap();
     one_shard(tmp.path());
-    let info_path = tmp.path().join("dataset_info.json");
-    let mut info: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&info_path).unwrap()).unwrap();
-    info["splits"][0]["shardLengths"] = serde_json::json!(["5"]);
-    std::fs::write(&info_path, serde_json::to_vec(&info).unwrap()).unwrap();
+    edit_info(tmp.path(), |info| {
+        info["splits"][0]["shardLengths"] = serde_json::json!(["5"]);
+    });
     let loaded = load(tmp.path());
+    // The records that are there are read (their CRCs hold); the shard itself is the reject.
     assert_eq!(loaded.videos.len(), 6);
-    // Episode 2's folder-name fallback warns too; the count mismatch is the unit-level warning.
-    let unit_level: Vec<&str> = loaded
+    let rejects: Vec<(&str, &str)> = loaded
+        .rejects
+        .iter()
+        .map(|r| (r.path.as_str(), r.reason.as_str()))
+        .collect();
+    assert_eq!(rejects.len(), 1, "{rejects:?}");
+    assert_eq!(rejects[0].0, SHARD);
+    assert!(
+        rejects[0].1.ends_with(&format!(
+            "{SHARD}: 3 records, but dataset_info.json lists 5 for shard 0 of split train (records that were \
+             read are kept)"
+        )),
+        "{rejects:?}"
+    );
+}
+
+/// Notes about a derived folder other than the per-shard one on the real records' all-false has_image flags.
+fn folder_notes(loaded: &Loaded) -> Vec<(String, String)> {
+    loaded
         .warnings
         .iter()
-        .filter(|w| w.path == SHARD)
-        .map(|w| w.message.as_str())
-        .collect();
+        .filter(|w| !w.message.contains("flag every view as padding"))
+        .map(|w| (w.path.clone(), w.message.clone()))
+        .collect()
+}
+
+/// Real records, 3 per shard: train in 4 shards (records 0..12).
+fn four_train_shards(dir: &Path) -> Vec<PathBuf> {
+    let shards: Vec<Vec<usize>> = (0..4).map(|s| (3 * s..3 * s + 3).collect()).collect();
+    derived_folder(dir, &[("train", shards)])
+}
+
+#[test]
+fn listed_but_absent_split_or_shard_is_a_warning() {
+    // The real sample itself lists a val split whose file is absent: a note, not a reject.
+    let (_, loaded) = load_all(&RldsReader::new(), &real_sample_root());
+    assert!(loaded.rejects.is_empty(), "{:?}", loaded.rejects);
+    assert_eq!(loaded.videos.len(), 36);
     assert_eq!(
-        unit_level,
-        ["3 records, but dataset_info.json lists 5 for shard 0 of split train"]
+        folder_notes(&loaded),
+        [(
+            "bridge_dataset/1.0.0/dataset_info.json".to_owned(),
+            "split val is listed (1 shard, 12 episodes) but none of its files is here (e.g. \
+             bridge_dataset-val.tfrecord-00000-of-00001)"
+                .to_owned()
+        )]
+    );
+
+    // One shard of four missing: what is there is ingested, the missing shard is named in a note.
+    let tmp = tempfile::tempdir().unwrap();
+    let shards = four_train_shards(tmp.path());
+    std::fs::remove_file(&shards[2]).unwrap();
+    let (units, loaded) = load_all(&RldsReader::new(), tmp.path());
+    assert_eq!(units.len(), 3);
+    assert!(loaded.rejects.is_empty(), "{:?}", loaded.rejects);
+    assert_eq!(loaded.videos.len(), 9 * 3);
+    assert_eq!(
+        folder_notes(&loaded),
+        [(
+            "dataset_info.json".to_owned(),
+            "split train: shard 2 (bridge_dataset-train.tfrecord-00002-of-00004, 3 episodes) is listed but \
+             absent"
+                .to_owned()
+        )]
+    );
+    // The note is made once, by the folder's first shard, even when that is not shard 0.
+    std::fs::remove_file(&shards[0]).unwrap();
+    let (_, loaded) = load_all(&RldsReader::new(), tmp.path());
+    assert_eq!(loaded.videos.len(), 6 * 3);
+    assert_eq!(
+        folder_notes(&loaded).len(),
+        2,
+        "{:?}",
+        folder_notes(&loaded)
+    );
+}
+
+#[test]
+fn shard_lengths_disagreeing_with_the_files_reject_the_shard() {
+    let tmp = tempfile::tempdir().unwrap();
+    four_train_shards(tmp.path());
+    // Shards 1 and 3 hold 3 records each; dataset_info.json claims 4 and 2.
+    edit_info(tmp.path(), |info| {
+        info["splits"][0]["shardLengths"] = serde_json::json!(["3", "4", "3", "2"]);
+    });
+    let (_, loaded) = load_all(&RldsReader::new(), tmp.path());
+    assert_eq!(loaded.videos.len(), 36);
+    let rejects: Vec<(&str, &str)> = loaded
+        .rejects
+        .iter()
+        .map(|r| (r.path.as_str(), r.reason.as_str()))
+        .collect();
+    assert_eq!(rejects.len(), 2, "{rejects:?}");
+    for ((path, reason), (shard, listed)) in rejects.iter().zip([(1, 4), (3, 2)]) {
+        let name = format!("bridge_dataset-train.tfrecord-{shard:05}-of-00004");
+        assert_eq!(*path, name);
+        assert!(
+            reason.contains(&format!(
+                "{name}: 3 records, but dataset_info.json lists {listed} for shard {shard} of split train"
+            )),
+            "{reason}"
+        );
+    }
+    assert!(
+        folder_notes(&loaded).is_empty(),
+        "{:?}",
+        folder_notes(&loaded)
+    );
+
+    // A shard whose last record was cut off at a record boundary: no CRC can tell, the count does.
+    let tmp = tempfile::tempdir().unwrap();
+    let shards = four_train_shards(tmp.path());
+    edit(&shards[0], |b| {
+        let o = record_offsets(b)[2];
+        b.truncate(o);
+    });
+    let (_, loaded) = load_all(&RldsReader::new(), tmp.path());
+    assert_eq!(loaded.videos.len(), 11 * 3);
+    assert_eq!(loaded.rejects.len(), 1, "{:?}", loaded.rejects);
+    assert_eq!(
+        loaded.rejects[0].path,
+        "bridge_dataset-train.tfrecord-00000-of-00004"
+    );
+    assert!(
+        loaded.rejects[0]
+            .reason
+            .contains("2 records, but dataset_info.json lists 3"),
+        "{:?}",
+        loaded.rejects
+    );
+
+    // dataset_info.json lists 2 shards where the files are 4: no file is a listed shard, so no count can be
+    // checked (a note per file), and none of the split's 2 listed files is here (a note); every record is read.
+    let tmp = tempfile::tempdir().unwrap();
+    four_train_shards(tmp.path());
+    edit_info(tmp.path(), |info| {
+        info["splits"][0]["shardLengths"] = serde_json::json!(["6", "6"]);
+    });
+    let (_, loaded) = load_all(&RldsReader::new(), tmp.path());
+    assert_eq!(loaded.videos.len(), 36);
+    assert!(loaded.rejects.is_empty(), "{:?}", loaded.rejects);
+    let notes = folder_notes(&loaded);
+    assert_eq!(notes.len(), 1 + 4, "{notes:?}");
+    assert_eq!(
+        notes[0].1,
+        "split train is listed (2 shards, 12 episodes) but none of its files is here (e.g. \
+         bridge_dataset-train.tfrecord-00000-of-00002)"
+    );
+    for (i, (path, message)) in notes[1..].iter().enumerate() {
+        let name = format!("bridge_dataset-train.tfrecord-{i:05}-of-00004");
+        assert_eq!(*path, name);
+        assert_eq!(
+            *message,
+            format!(
+                "{name} is not a shard that dataset_info.json lists (train: 2 shards): its record count is not \
+                 checked"
+            )
+        );
+    }
+}
+
+#[test]
+fn zero_byte_tfrecord_is_a_reject_naming_the_file() {
+    // A listed shard emptied (a failed copy): a reject naming it, saying what it should hold; the others load.
+    let tmp = tempfile::tempdir().unwrap();
+    let shards = four_train_shards(tmp.path());
+    std::fs::write(&shards[1], b"").unwrap();
+    let (_, loaded) = load_all(&RldsReader::new(), tmp.path());
+    assert_eq!(loaded.videos.len(), 9 * 3);
+    assert_eq!(loaded.rejects.len(), 1, "{:?}", loaded.rejects);
+    let name = "bridge_dataset-train.tfrecord-00001-of-00004";
+    assert_eq!(loaded.rejects[0].path, name);
+    assert_eq!(
+        loaded.rejects[0].reason,
+        format!(
+            "{}: empty tfrecord file (0 bytes, no records) (dataset_info.json lists 3 episodes for shard 1 of \
+             split train)",
+            shards[1].display()
+        )
+    );
+
+    // An empty file that no split lists, and the only file of a folder: still a reject, not "0 videos".
+    let tmp = tempfile::tempdir().unwrap();
+    one_shard(tmp.path());
+    std::fs::write(tmp.path().join(SHARD), b"").unwrap();
+    let loaded = load(tmp.path());
+    assert!(loaded.videos.is_empty());
+    assert_eq!(loaded.rejects.len(), 1, "{:?}", loaded.rejects);
+    assert_eq!(loaded.rejects[0].path, SHARD);
+    assert!(
+        loaded.rejects[0].reason.ends_with("empty tfrecord file (0 bytes, no records) (dataset_info.json lists 3 episodes for shard 0 of split train)"),
+        "{:?}",
+        loaded.rejects
+    );
+    let extra = tmp.path().join("extra.tfrecord");
+    std::fs::write(&extra, b"").unwrap();
+    let (_, all) = load_all(&RldsReader::new(), tmp.path());
+    let r: Vec<&str> = all.rejects.iter().map(|r| r.path.as_str()).collect();
+    assert_eq!(r, [SHARD, "extra.tfrecord"]);
+    assert_eq!(
+        all.rejects[1].reason,
+        format!(
+            "{}: empty tfrecord file (0 bytes, no records)",
+            extra.display()
+        )
     );
 }

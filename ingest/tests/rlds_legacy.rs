@@ -133,11 +133,19 @@ fn legacy_bridge_layout() {
     assert!(rejects.is_empty(), "{rejects:?}");
     assert_eq!(units.len(), 1);
     let loaded = reader.load(&units[0]);
-    assert!(
-        loaded.rejects.is_empty() && loaded.warnings.is_empty(),
-        "{:?} {:?}",
-        loaded.rejects,
-        loaded.warnings
+    assert!(loaded.rejects.is_empty(), "{:?}", loaded.rejects);
+    // The dropped episode is noted, so that an episode without any video is never silent.
+    let notes: Vec<(&str, &str)> = loaded
+        .warnings
+        .iter()
+        .map(|w| (w.path.as_str(), w.message.as_str()))
+        .collect();
+    assert_eq!(
+        notes,
+        [(
+            "bridge/1.0.0/bridge-train.tfrecord-00000-of-00001#1",
+            "no video: every view of the episode is padding"
+        )]
     );
     assert_eq!(loaded.videos.len(), 1);
     let v = &loaded.videos[0];

@@ -18,8 +18,21 @@ use crate::source::{Loaded, Reject, Warning};
 /// Largest image side accepted by the padding check's decoder (matches the shard codec's limit).
 const MAX_SIDE: u32 = 16_384;
 
+/// What the shard-level summary needs to know about one episode.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct EpisodeNotes {
+    /// Every view was flagged `has_<view> = false`, so the flags were ignored and padding was decided by the
+    /// pixels (see [`flags_say_no_view`]).
+    pub flags_ignored: bool,
+}
+
 /// Decodes one record and appends its videos (or rejects) to `out`.
-pub(crate) fn load_episode(ctx: &ShardContext, record: u64, data: Vec<u8>, out: &mut Loaded) {
+pub(crate) fn load_episode(
+    ctx: &ShardContext,
+    record: u64,
+    data: Vec<u8>,
+    out: &mut Loaded,
+) -> EpisodeNotes {
     let episode_id = format!("{}#{record}", ctx.rel);
     let example = match Example::decode(&data) {
         Ok(e) => e,
@@ -33,16 +46,37 @@ pub(crate) fn load_episode(ctx: &ShardContext, record: u64, data: Vec<u8>, out: 
                 path: episode_id,
                 reason: e.to_string(),
             });
-            return;
+            return EpisodeNotes::default();
         }
     };
     drop(data);
-    if let Err(e) = convert(ctx, record, &episode_id, example, out) {
+    let mut notes = EpisodeNotes::default();
+    if let Err(e) = convert(ctx, record, &episode_id, example, out, &mut notes) {
         out.rejects.push(Reject {
             path: episode_id,
             reason: e.to_string(),
         });
     }
+    notes
+}
+
+/// The value of a view's `has_<view>` flag in this episode: `None` when the view has no flag, or the flag is
+/// absent from the record or not a one-element int64 list (then nothing is inferred from it).
+fn flag_value(example: &Example, view: &ViewKey) -> Option<bool> {
+    match example.get(view.has_flag.as_deref()?) {
+        Some(Feature::Int64s(v)) if v.len() == 1 => Some(v[0] != 0),
+        _ => None,
+    }
+}
+
+/// Whether the `has_<view>` flags, taken at their word, would leave the episode without any view: every view
+/// has a flag and every flag is false. No recorded episode has zero cameras, so such flags carry no
+/// information, and this is exactly what the rail `bridge_dataset` 1.0.0 builder writes for every episode: it
+/// sets `has_image_k = f"images{k}" in example["observations"]`, a membership test on the *list* of step
+/// dicts, which is always false (the real records of `testdata/data/bridge-rlds-sample` all have
+/// `has_image_0..3 = 0` while `image_0..2` hold camera frames and `image_3` the zero padding).
+fn flags_say_no_view(flags: &[Option<bool>]) -> bool {
+    !flags.is_empty() && flags.iter().all(|f| *f == Some(false))
 }
 
 fn feature_err(ctx: &ShardContext, record: u64, key: &str, reason: String) -> RldsError {
@@ -60,8 +94,10 @@ fn convert(
     episode_id: &str,
     mut example: Example,
     out: &mut Loaded,
+    notes: &mut EpisodeNotes,
 ) -> Result<(), RldsError> {
     let layout = &ctx.layout;
+    let (videos_before, rejects_before) = (out.videos.len(), out.rejects.len());
     // Frames of each declared view; T is the first present view's frame count, and every view must agree.
     let mut views: Vec<(&ViewKey, Vec<Vec<u8>>)> = Vec::new();
     let mut steps: Option<usize> = None;
@@ -149,17 +185,24 @@ fn convert(
             .map(|v| v.parts.iter().map(|(k, _)| k.clone()).collect::<Vec<_>>())
     };
 
+    // Padding: a view flagged `has_<view> = false` is skipped without decoding, unless the flags would leave no
+    // view at all (then they are ignored, see `flags_say_no_view`); any view whose every frame decodes to black
+    // is padding too.
+    let flags: Vec<Option<bool>> = layout
+        .views
+        .iter()
+        .map(|v| flag_value(&example, v))
+        .collect();
+    let trust_flags = !flags_say_no_view(&flags);
+    notes.flags_ignored = !trust_flags;
     for (view, frames) in views {
         let path = format!("{episode_id}/{}", view.camera);
-        let flagged_off = view
-            .has_flag
-            .as_deref()
-            .and_then(|k| example.get(k))
-            .is_some_and(|f| match f {
-                Feature::Int64s(v) => v.first() == Some(&0),
-                _ => false,
-            });
-        if flagged_off {
+        let flag = layout
+            .views
+            .iter()
+            .position(|v| v.key == view.key)
+            .and_then(|i| flags[i]);
+        if trust_flags && flag == Some(false) {
             continue;
         }
         match all_black(&frames) {
@@ -203,7 +246,14 @@ fn convert(
                 "file_path": file_path,
                 "state_keys": keys(&layout.states),
                 "action_keys": keys(&layout.actions),
+                "has_flag": flag,
             })),
+        });
+    }
+    if out.videos.len() == videos_before && out.rejects.len() == rejects_before {
+        out.warnings.push(Warning {
+            path: episode_id.to_owned(),
+            message: "no video: every view of the episode is padding".into(),
         });
     }
     Ok(())
@@ -357,4 +407,26 @@ fn all_black(frames: &[Vec<u8>]) -> Result<bool, (usize, String)> {
         }
     }
     Ok(true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_that_leave_no_view_are_ignored() {
+        // The real rail shards: four views, every flag false.
+        assert!(flags_say_no_view(&[Some(false); 4]));
+        // Flags that keep a view are believed.
+        assert!(!flags_say_no_view(&[
+            Some(true),
+            Some(true),
+            Some(false),
+            Some(false)
+        ]));
+        // A view without a (usable) flag may be real: nothing is inferred.
+        assert!(!flags_say_no_view(&[Some(false), None]));
+        assert!(!flags_say_no_view(&[None]));
+        assert!(!flags_say_no_view(&[]));
+    }
 }

@@ -394,24 +394,37 @@ impl DatasetInfo {
         Ok(info)
     }
 
-    /// Finds which split and shard a tfrecord file name is, by expanding each split's template:
-    /// `(split, shard index, expected examples)`.
-    pub fn shard_of(&self, file_name: &str) -> Option<(&SplitInfo, usize, u64)> {
-        let dataset = self.name.as_deref()?;
+    /// The file names of a split's shards, in shard order, by expanding its template (`{DATASET}`, `{SPLIT}`,
+    /// `{FILEFORMAT}`, `{SHARD_X_OF_Y}` = `00001-of-00004`, `{SHARD_INDEX}`, `{NUM_SHARDS}`); empty when the
+    /// dataset has no name.
+    pub fn shard_names(&self, split: &SplitInfo) -> Vec<String> {
+        let Some(dataset) = self.name.as_deref() else {
+            return Vec::new();
+        };
         let format = self.file_format.as_deref().unwrap_or("tfrecord");
-        self.splits.iter().find_map(|split| {
-            let n = split.shard_lengths.len();
-            (0..n).find_map(|i| {
-                let name = split
+        let n = split.shard_lengths.len();
+        (0..n)
+            .map(|i| {
+                split
                     .filepath_template
                     .replace("{DATASET}", dataset)
                     .replace("{SPLIT}", &split.name)
                     .replace("{FILEFORMAT}", format)
                     .replace("{SHARD_X_OF_Y}", &format!("{i:05}-of-{n:05}"))
                     .replace("{SHARD_INDEX}", &format!("{i:05}"))
-                    .replace("{NUM_SHARDS}", &format!("{n:05}"));
-                (name == file_name).then(|| (split, i, split.shard_lengths[i]))
+                    .replace("{NUM_SHARDS}", &format!("{n:05}"))
             })
+            .collect()
+    }
+
+    /// Finds which split and shard a tfrecord file name is, by expanding each split's template:
+    /// `(split, shard index, expected examples)`.
+    pub fn shard_of(&self, file_name: &str) -> Option<(&SplitInfo, usize, u64)> {
+        self.splits.iter().find_map(|split| {
+            self.shard_names(split)
+                .iter()
+                .position(|name| name == file_name)
+                .map(|i| (split, i, split.shard_lengths[i]))
         })
     }
 }

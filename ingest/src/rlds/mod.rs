@@ -10,9 +10,19 @@
 //! - discovery: every `*.tfrecord*` file whose folder holds a `features.json` or `dataset_info.json`, at any
 //!   depth below the root, sorted by relative path; one [`Unit`] per file. Symlinked folders are not followed
 //!   (a link cycle cannot hang discovery); a tfrecord file without metadata beside it is a reject.
+//! - each folder's `dataset_info.json` is checked against the files (once per folder, by its first shard): a
+//!   listed split with none of its files here, or a listed shard that is absent, is a warning (what is here is
+//!   ingested); a file that is no listed shard is a warning (its count cannot be checked); a listed shard that
+//!   ends cleanly with another record count than `shardLengths` says is a reject naming the shard (its records
+//!   that were read are kept: whole records lost at a record boundary show in no CRC); a 0-byte tfrecord file
+//!   is a reject naming it;
 //! - each record (one Example) is one episode; each per-step image feature is one video, unless it is padding:
 //!   `episode_metadata/has_<view> = false`, or every frame decodes to black (all channels at most
-//!   [`PADDING_MAX_LEVEL`]; the first non-black pixel stops the check, so a real view costs one decode);
+//!   [`PADDING_MAX_LEVEL`]; the first non-black pixel stops the check, so a real view costs one decode). Flags
+//!   that mark *every* view of an episode as padding are ignored (one warning per shard) and only the black check
+//!   applies: the rail `bridge_dataset` 1.0.0 builder writes `has_image_0..3 = false` for every episode whatever
+//!   its cameras (see `episode::flags_say_no_view`), so trusting them drops every real view. An episode left
+//!   without any video is a warning;
 //! - `episode_id` = `<tfrecord path>#<record>` (unique; Bridge's own `episode_metadata/episode_id` restarts at
 //!   0 in every source file, so it repeats within one shard and is kept in `extra.rlds_episode_id`);
 //!   `video_id` = `source_path` = `<tfrecord path>#<record>/<camera>`;
@@ -60,6 +70,15 @@ pub enum RldsError {
     MissingFeatures {
         /// The folder of the tfrecord file.
         dir: PathBuf,
+    },
+    /// The tfrecord file is empty (0 bytes hold no record: most likely a failed copy or download), which would
+    /// otherwise read as a shard without episodes.
+    #[error("{path}: empty tfrecord file (0 bytes, no records){}", listed.as_deref().unwrap_or(""))]
+    EmptyFile {
+        /// The tfrecord file.
+        path: PathBuf,
+        /// What dataset_info.json says it holds, in words, when it lists it.
+        listed: Option<String>,
     },
     /// features.json or dataset_info.json is unreadable or malformed.
     #[error(transparent)]
@@ -328,15 +347,50 @@ impl RldsReader {
             fps,
         };
 
+        if let Some(info) = &info {
+            folder_notes(unit, &dir, info, out);
+        }
+        let listed = info.as_ref().and_then(|i| i.shard_of(&file_name));
+        if let (Some(info), None) = (&info, &listed) {
+            out.warnings.push(Warning {
+                path: ctx.rel.clone(),
+                message: format!(
+                    "{file_name} is not a shard that dataset_info.json lists ({}): its record count is not checked",
+                    describe_splits(info)
+                ),
+            });
+        }
+        let size = std::fs::metadata(&unit.path)
+            .map_err(|source| TfRecordError::Io {
+                path: unit.path.clone(),
+                record: 0,
+                offset: 0,
+                source,
+            })?
+            .len();
+        if size == 0 {
+            return Err(RldsError::EmptyFile {
+                path: unit.path.clone(),
+                listed: listed.map(|(split, shard, n)| {
+                    format!(
+                        " (dataset_info.json lists {n} episodes for shard {shard} of split {})",
+                        split.name
+                    )
+                }),
+            });
+        }
+
         let mut reader = TfRecordReader::open(&unit.path, self.max_record_bytes)?;
         let mut records = 0u64;
         let mut clean_end = true;
+        let mut flags_ignored = 0u64;
         while let Some(next) = reader.next() {
             match next {
                 Ok(data) => {
                     let record = reader.next_index() - 1;
                     records += 1;
-                    episode::load_episode(&ctx, record, data, out);
+                    let notes = episode::load_episode(&ctx, record, data, out);
+                    flags_ignored += u64::from(notes.flags_ignored);
                 }
                 Err(e) => {
                     clean_end &= e.is_recoverable();
@@ -350,19 +404,111 @@ impl RldsReader {
                 }
             }
         }
-        if let Some((split, shard, expected)) = info.as_ref().and_then(|i| i.shard_of(&file_name))
-            && clean_end
-            && records != expected
-        {
+        if flags_ignored > 0 {
+            let flags: Vec<&str> = ctx
+                .layout
+                .views
+                .iter()
+                .filter_map(|v| v.has_flag.as_deref())
+                .collect();
             out.warnings.push(Warning {
                 path: ctx.rel.clone(),
                 message: format!(
-                    "{records} records, but dataset_info.json lists {expected} for shard {shard} of split {}",
+                    "{flags_ignored} of {records} episodes flag every view as padding ({} all false, as the rail \
+                     bridge_dataset 1.0.0 builder writes for every episode): those flags are ignored and only \
+                     all-black views are taken as padding",
+                    flags.join(", ")
+                ),
+            });
+        }
+        // A shard that ends cleanly with another record count than dataset_info.json lists has lost (or gained)
+        // whole records, which no CRC can show: the shard is a reject (its records that were read are kept).
+        if let Some((split, shard, expected)) = listed
+            && clean_end
+            && records != expected
+        {
+            out.rejects.push(Reject {
+                path: ctx.rel.clone(),
+                reason: format!(
+                    "{}: {records} records, but dataset_info.json lists {expected} for shard {shard} of split {} \
+                     (records that were read are kept)",
+                    unit.path.display(),
                     split.name
                 ),
             });
         }
         Ok(())
+    }
+}
+
+/// `train: 4 shards, val: 1 shard`.
+fn describe_splits(info: &DatasetInfo) -> String {
+    let parts: Vec<String> = info
+        .splits
+        .iter()
+        .map(|s| {
+            let n = s.shard_lengths.len();
+            format!("{}: {n} shard{}", s.name, if n == 1 { "" } else { "s" })
+        })
+        .collect();
+    if parts.is_empty() {
+        "no splits".to_owned()
+    } else {
+        parts.join(", ")
+    }
+}
+
+/// Folder-level checks against dataset_info.json, made once per folder (by the load of its first tfrecord
+/// file, so each note is made once and in a stable place): a listed split none of whose files is here, or a
+/// listed shard that is absent, is a warning (real TFDS folders often ship only some splits; what is here is
+/// ingested).
+fn folder_notes(unit: &Unit, dir: &Path, info: &DatasetInfo, out: &mut Loaded) {
+    let Ok((_, files)) = list_dir(dir) else {
+        return;
+    };
+    if files.first().and_then(|f| f.file_name()) != unit.path.file_name() {
+        return;
+    }
+    let rel_dir = unit
+        .key
+        .rsplit_once('/')
+        .map(|(d, _)| format!("{d}/"))
+        .unwrap_or_default();
+    let path = format!("{rel_dir}dataset_info.json");
+    for split in &info.splits {
+        let shards = info.shard_names(split);
+        let absent: Vec<(usize, &String)> = shards
+            .iter()
+            .enumerate()
+            .filter(|(_, name)| !dir.join(name).is_file())
+            .collect();
+        if absent.is_empty() {
+            continue;
+        }
+        if absent.len() == shards.len() {
+            let episodes: u64 = split.shard_lengths.iter().sum();
+            out.warnings.push(Warning {
+                path: path.clone(),
+                message: format!(
+                    "split {} is listed ({} shard{}, {episodes} episodes) but none of its files is here \
+                     (e.g. {})",
+                    split.name,
+                    shards.len(),
+                    if shards.len() == 1 { "" } else { "s" },
+                    shards[0]
+                ),
+            });
+            continue;
+        }
+        for (i, name) in absent {
+            out.warnings.push(Warning {
+                path: path.clone(),
+                message: format!(
+                    "split {}: shard {i} ({name}, {} episodes) is listed but absent",
+                    split.name, split.shard_lengths[i]
+                ),
+            });
+        }
     }
 }
 

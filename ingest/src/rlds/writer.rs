@@ -2,8 +2,9 @@
 //! framing of `docs/formats.md#tfrecord-framing`, with the rail `bridge_dataset` 1.0.0 schema
 //! (`docs/formats.md#rail-bridge-schema`) or any features.json.
 //!
-//! Why: no RLDS sample ships with the project and TensorFlow is not a dependency, so tests build their shards
-//! with this writer; it is public so users can build small fixtures too. Every file is written under a hidden
+//! Why: the one real RLDS sample the project ships (`testdata/data/bridge-rlds-sample`) has a single shape and
+//! TensorFlow is not a dependency, so tests build every other shape with this writer (checked against the real
+//! records in `ingest/tests/rlds_roundtrip.rs`); it is public so users can build small fixtures too. Every file is written under a hidden
 //! temporary name in the target folder, fsynced and renamed, so a crash never leaves a half-written file under
 //! its final name (and discovery skips hidden names).
 
@@ -348,24 +349,29 @@ pub fn bridge_features_json(height: u32, width: u32) -> Value {
 
 /// Writes a `bridge_dataset` 1.0.0 folder: `dir/{features.json, dataset_info.json,
 /// bridge_dataset-<split>.tfrecord-NNNNN-of-MMMMM}` with at most `episodes_per_shard` episodes per shard.
-/// The image size in features.json is read from the first real frame (256×256 when there is none).
+/// The image size in features.json is read from the first frame of a view flagged present, else (episodes whose
+/// flags are all false, as the real rail shards have them) from the first frame of any view; 256×256 when there
+/// is no frame at all.
 pub fn write_bridge_dataset(
     dir: &Path,
     splits: &[(&str, &[BridgeEpisode])],
     episodes_per_shard: usize,
 ) -> Result<Vec<PathBuf>, WriteError> {
     let per_shard = episodes_per_shard.max(1);
-    let first = splits
-        .iter()
-        .flat_map(|(_, eps)| eps.iter())
-        .flat_map(|ep| {
-            ep.views
-                .iter()
-                .zip(ep.has_image)
-                .filter(|(_, has)| *has)
-                .filter_map(|(v, _)| v.first())
-        })
-        .next();
+    let first_frame = |flagged_only: bool| {
+        splits
+            .iter()
+            .flat_map(|(_, eps)| eps.iter())
+            .flat_map(|ep| {
+                ep.views
+                    .iter()
+                    .zip(ep.has_image)
+                    .filter(move |(_, has)| *has || !flagged_only)
+                    .filter_map(|(v, _)| v.first())
+            })
+            .next()
+    };
+    let first = first_frame(true).or_else(|| first_frame(false));
     let (width, height) = match first {
         Some(bytes) => ImageReader::new(Cursor::new(bytes))
             .with_guessed_format()
