@@ -1,7 +1,9 @@
 //! `avdc-train import-avdc` on a checkpoint written by AVDC's own `Trainer.save`
 //! (`$AVDC_GOLDEN_DIR/avdc-checkpoint/model-1.pt`, see its README.md), with the matching micro preset
-//! `tests/fixtures/avdc-checkpoint-micro.toml`. The imported EMA and online weights must reproduce the fixture's
-//! outputs of the original network:
+//! `tests/fixtures/avdc-checkpoint-micro.toml`, whose model section is overridden (`--set`) with the fixture's own
+//! meta.json `config` (image_size, F, widths, levels, attention), so another fixture of the same layout is imported
+//! with its own sizes. The imported EMA and online weights must reproduce the fixture's outputs of the original
+//! network:
 //! ```python
 //! ema_output    = EMA-UnetMW(net_input, t, text_tokens)      # ckpt['ema']['ema_model.model.unet.*']
 //! online_output = UnetMW(net_input, t, text_tokens)          # ckpt['model']['model.unet.*']
@@ -31,6 +33,37 @@ fn f32s(f: &TensorFile, name: &str) -> (Vec<usize>, Vec<f32>) {
     )
 }
 
+fn meta() -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(golden("avdc-checkpoint/meta.json")).unwrap())
+        .unwrap()
+}
+
+/// The `--set` overrides that give the preset the fixture's model: meta.json `config` (README "Config":
+/// `UNetModel(image_size, model_channels, num_res_blocks, attention_resolutions, channel_mult, num_head_channels,
+/// task_token_channels)`, F future frames → `sample_per_seq = F + 1`, and a random text encoder as wide as the
+/// task tokens).
+fn model_overrides(meta: &serde_json::Value) -> Vec<String> {
+    let c = &meta["config"];
+    let f = c["F"].as_u64().expect("meta.json config.F");
+    let mut sets = vec![format!("model.sample_per_seq={}", f + 1)];
+    for key in [
+        "image_size",
+        "model_channels",
+        "channel_mult",
+        "num_res_blocks",
+        "attention_resolutions",
+        "num_head_channels",
+        "task_token_channels",
+    ] {
+        assert!(!c[key].is_null(), "meta.json config.{key}");
+        sets.push(format!("model.{key}={}", c[key]));
+    }
+    sets.push(format!("text.random_width={}", c["task_token_channels"]));
+    sets.into_iter()
+        .flat_map(|s| ["--set".to_string(), s])
+        .collect()
+}
+
 fn import(out: &Path, preset: &Path, extra: &[&str]) -> std::process::Output {
     let mut a = args(&["import-avdc"]);
     a.push(p(&golden("avdc-checkpoint/model-1.pt")));
@@ -56,9 +89,16 @@ fn import_avdc_reproduces_the_original_outputs() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("imported");
     let preset = root().join("tests/fixtures/avdc-checkpoint-micro.toml");
-    let t = expect_code(&import(&out, &preset, &[]), 0, "import");
-    assert!(t.contains("step 130"), "{t}");
-    assert_eq!(latest_step(&out), 130);
+    let meta = meta();
+    let sets = model_overrides(&meta);
+    let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+    // The saved trainer step (meta.json ema_state.step; 130 in the shipped set).
+    let step = meta["ema_state"]["step"][0]
+        .as_u64()
+        .expect("meta.json ema_state.step");
+    let t = expect_code(&import(&out, &preset, &sets), 0, "import");
+    assert!(t.contains(&format!("step {step}")), "{t}");
+    assert_eq!(latest_step(&out), step);
 
     let inputs = TensorFile::read(&golden("avdc-checkpoint/inputs.safetensors")).unwrap();
     let outputs = TensorFile::read(&golden("avdc-checkpoint/outputs.safetensors")).unwrap();
@@ -70,7 +110,7 @@ fn import_avdc_reproduces_the_original_outputs() {
         other => panic!("t: {other:?}"),
     };
     match &outputs.tensors["step"].data {
-        TensorData::I64(v) => assert_eq!(v, &vec![130]),
+        TensorData::I64(v) => assert_eq!(v, &vec![step as i64]),
         other => panic!("step: {other:?}"),
     }
     for (choice, key, params) in [
@@ -78,7 +118,7 @@ fn import_avdc_reproduces_the_original_outputs() {
         (WeightsChoice::Online, "online_output", "online_param."),
     ] {
         let m = open_checkpoint(&out, choice, &device).unwrap();
-        assert_eq!(m.state.step, 130);
+        assert_eq!(m.state.step, step);
         let x = Tensor::<4>::from_data(
             BurnData::new(net.clone(), [ns[0], ns[1], ns[2], ns[3]]),
             &device,
@@ -105,32 +145,51 @@ fn import_avdc_reproduces_the_original_outputs() {
             assert!(got.data == reference.as_f32().unwrap(), "{name} differs");
             checked += 1;
         }
-        assert_eq!(checked, 6, "{params} references");
+        // Every `<prefix><name>` reference of outputs.safetensors (6 in the shipped set).
+        assert!(
+            checked > 0,
+            "outputs.safetensors has no {params} references"
+        );
     }
-    // Adam moments by opt index (input_blocks.0.0.temporal_conv.weight is index 43).
-    let opt = TensorFile::read(&ckpt(&out, 130).join("optimizer.safetensors")).unwrap();
-    for m in ["exp_avg", "exp_avg_sq"] {
-        let name = "input_blocks.0.0.temporal_conv.weight";
-        let (_, want) = f32s(&outputs, &format!("adam_{m}.{name}"));
-        let (_, got) = f32s(&opt, &format!("{m}/unet.{name}"));
-        assert!(got == want, "{m} of {name} differs");
+    // Adam moments by opt index: every `adam_exp_avg.<name>` / `adam_exp_avg_sq.<name>` reference (the shipped
+    // set: input_blocks.0.0.temporal_conv.weight, opt index 43), imported under the parameter's name.
+    let opt = TensorFile::read(&ckpt(&out, step).join("optimizer.safetensors")).unwrap();
+    let mut moments = 0;
+    for (key, _) in outputs.tensors.iter() {
+        for m in ["exp_avg_sq", "exp_avg"] {
+            let Some(name) = key.strip_prefix(&format!("adam_{m}.")) else {
+                continue;
+            };
+            let (_, want) = f32s(&outputs, key);
+            let (_, got) = f32s(&opt, &format!("{m}/unet.{name}"));
+            assert!(got == want, "{m} of {name} differs");
+            assert_eq!(
+                opt.tensors[&format!("step/unet.{name}")].data,
+                TensorData::I64(vec![step as i64])
+            );
+            moments += 1;
+        }
     }
-    assert_eq!(
-        opt.tensors["step/unet.input_blocks.0.0.temporal_conv.weight"].data,
-        TensorData::I64(vec![130])
-    );
+    assert!(moments > 0, "outputs.safetensors has no adam_* references");
 
     // Wrong presets fail by name: a mis-shaped tensor (tiny-cpu: 512-wide tokens) and a missing one
-    // (two ResBlocks per level need `input_blocks.2.*`, which the file lacks).
+    // (one more ResBlock per level needs `input_blocks.<k+1>.*` as a ResBlock, which the file lacks; k = 1 in
+    // the shipped set).
     let o = import(&tmp.path().join("bad1"), &tiny_preset(), &[]);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("task_attnpool.0.latents"), "{}", text(&o));
-    let o = import(
-        &tmp.path().join("bad2"),
-        &preset,
-        &["--set", "model.num_res_blocks=2"],
-    );
+    let k = meta["config"]["num_res_blocks"]
+        .as_u64()
+        .expect("meta.json config.num_res_blocks");
+    let more = format!("model.num_res_blocks={}", k + 1);
+    let mut bad = sets.clone();
+    bad.extend(["--set", more.as_str()]);
+    let o = import(&tmp.path().join("bad2"), &preset, &bad);
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    assert!(text(&o).contains("input_blocks.2"), "{}", text(&o));
+    assert!(
+        text(&o).contains(&format!("input_blocks.{}", k + 1)),
+        "{}",
+        text(&o)
+    );
     assert!(!tmp.path().join("bad1/checkpoints/latest").exists());
 }
