@@ -6,5 +6,6 @@ pub mod ema;
 pub mod kernels;
 pub mod model;
 pub mod optim;
+pub mod quality;
 pub mod report;
 pub mod trainer;
