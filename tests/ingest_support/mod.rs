@@ -98,3 +98,132 @@ pub fn copy_tree(src: &Path, dst: &Path) {
         }
     }
 }
+
+/// A damaged copy of a fixture, so that a new bad-input case is one line:
+/// `Corpus::of("bridge-sample", "raw", tmp).truncate("…/images0/im_3.jpg", 0.5)`. Paths are relative to the
+/// copy's root ([`Corpus::root`], what the test ingests); each edit panics naming the file when it cannot be made.
+pub struct Corpus {
+    pub root: PathBuf,
+}
+
+impl Corpus {
+    /// Copies `sub` of fixture `fixture` (`""` for all of it) to `<tmp>/in`.
+    pub fn of(fixture: &str, sub: &str, tmp: &Path) -> Corpus {
+        let src = shared_data(fixture);
+        let src = if sub.is_empty() { src } else { src.join(sub) };
+        let root = tmp.join("in");
+        copy_tree(&src, &root);
+        Corpus { root }
+    }
+
+    /// An existing folder as the corpus (for trees the test builds itself).
+    pub fn at(root: &Path) -> Corpus {
+        Corpus {
+            root: root.to_path_buf(),
+        }
+    }
+
+    /// The path of `rel` in the copy.
+    pub fn path(&self, rel: &str) -> PathBuf {
+        self.root.join(rel)
+    }
+
+    fn bytes(&self, rel: &str) -> Vec<u8> {
+        std::fs::read(self.path(rel)).unwrap_or_else(|e| panic!("{rel}: {e}"))
+    }
+
+    fn put(&self, rel: &str, bytes: &[u8]) {
+        std::fs::write(self.path(rel), bytes).unwrap_or_else(|e| panic!("{rel}: {e}"));
+    }
+
+    /// Cuts `rel` to `fraction` of its length (0.0: an empty file).
+    pub fn truncate(self, rel: &str, fraction: f64) -> Corpus {
+        let b = self.bytes(rel);
+        let keep = (b.len() as f64 * fraction) as usize;
+        self.put(rel, &b[..keep]);
+        self
+    }
+
+    /// Flips (XOR 0xFF) `n` bytes of `rel` starting at `fraction` of its length.
+    pub fn flip(self, rel: &str, fraction: f64, n: usize) -> Corpus {
+        let mut b = self.bytes(rel);
+        let at = (b.len() as f64 * fraction) as usize;
+        let end = (at + n).min(b.len());
+        b[at..end].iter_mut().for_each(|x| *x ^= 0xFF);
+        self.put(rel, &b);
+        self
+    }
+
+    /// Overwrites `rel` with `bytes`, creating its folder.
+    pub fn write(self, rel: &str, bytes: &[u8]) -> Corpus {
+        if let Some(dir) = self.path(rel).parent() {
+            std::fs::create_dir_all(dir).unwrap();
+        }
+        self.put(rel, bytes);
+        self
+    }
+
+    /// Deletes the file or folder `rel`.
+    pub fn delete(self, rel: &str) -> Corpus {
+        let p = self.path(rel);
+        let r = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        r.unwrap_or_else(|e| panic!("{rel}: {e}"));
+        self
+    }
+
+    /// Copies the file or folder `from` to `to` (both in the copy).
+    pub fn duplicate(self, from: &str, to: &str) -> Corpus {
+        let (f, t) = (self.path(from), self.path(to));
+        if f.is_dir() {
+            copy_tree(&f, &t);
+        } else {
+            std::fs::copy(&f, &t).unwrap_or_else(|e| panic!("{from}: {e}"));
+        }
+        self
+    }
+
+    fn remove_if_there(&self, rel: &str) {
+        let p = self.path(rel);
+        if p.is_dir() && !p.is_symlink() {
+            std::fs::remove_dir_all(&p).unwrap();
+        } else if std::fs::symlink_metadata(&p).is_ok() {
+            std::fs::remove_file(&p).unwrap();
+        }
+    }
+
+    /// Replaces `rel` with a symbolic link to `target` (absolute, or relative to the link's folder).
+    pub fn symlink(self, rel: &str, target: impl AsRef<Path>) -> Corpus {
+        self.remove_if_there(rel);
+        std::os::unix::fs::symlink(target.as_ref(), self.path(rel))
+            .unwrap_or_else(|e| panic!("{rel}: {e}"));
+        self
+    }
+
+    /// Replaces `rel` with a FIFO (`mkfifo`): a reader that opens it for reading without care blocks forever.
+    pub fn fifo(self, rel: &str) -> Corpus {
+        self.remove_if_there(rel);
+        let st = Command::new("mkfifo")
+            .arg(self.path(rel))
+            .status()
+            .expect("mkfifo runs");
+        assert!(st.success(), "mkfifo {rel}");
+        self
+    }
+}
+
+/// The names in `dir` ending in `.tmp` (a failed run must leave none), and whether it holds a manifest.
+pub fn leftovers(dir: &Path) -> (Vec<String>, bool) {
+    let tmps = std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".tmp"))
+                .collect()
+        })
+        .unwrap_or_default();
+    (tmps, dir.join("manifest.json").exists())
+}
