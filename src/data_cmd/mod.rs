@@ -45,6 +45,19 @@ pub enum Command {
     Bench(bench::BenchArgs),
 }
 
+/// Opens the dataset at `dir` for a read-only subcommand; an error names the shard at fault and points at
+/// `avdc-data verify` for the full list of problems.
+pub fn open(dir: &std::path::Path) -> anyhow::Result<avdc_datasets::Dataset> {
+    use anyhow::Context;
+    avdc_datasets::Dataset::open(dir).with_context(|| {
+        format!(
+            "open dataset {} (damaged? `avdc-data verify {}` lists every problem)",
+            dir.display(),
+            dir.display()
+        )
+    })
+}
+
 /// An error that maps to the "locked" exit code.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}: locked by another run")]

@@ -114,7 +114,7 @@ pub fn run(args: &StatsArgs) -> anyhow::Result<i32> {
         println!("{key}:");
         if let Some(map) = st[key].as_object() {
             for (k, v) in map {
-                println!("  {v:>8}  {k}");
+                println!("  {v:>8}  {}", super::list::escape_field(k));
             }
         }
     }

@@ -1,5 +1,7 @@
 //! `avdc-data verify DIR`: manifest, schema, sha256 of every shard, every frame decodes at the stored size.
-//! Prints every problem; exit code 4 when any was found (1 when the dataset cannot be opened at all).
+//! Checks every shard (a damaged one does not stop the others), prints one line per problem naming the shard
+//! (and the row, for a frame); exit code 4 when any was found, including missing, truncated and footer-corrupt
+//! shards (1 only when the manifest cannot be read).
 
 use std::path::PathBuf;
 
@@ -19,22 +21,49 @@ pub struct VerifyArgs {
 pub fn problems(ds: &Dataset) -> Vec<String> {
     let mut p = ds.verify_checksums();
     p.extend(ds.verify_frames());
+    p.extend(frame_count_problem(ds));
+    p
+}
+
+fn frame_count_problem(ds: &Dataset) -> Option<String> {
     let m = ds.manifest();
     let frames: u64 = ds.metas().iter().map(|v| v.num_frames as u64).sum();
-    if frames != m.frames {
-        p.push(format!(
-            "manifest says {} frames, rows hold {frames}",
-            m.frames
-        ));
+    (frames != m.frames).then(|| format!("manifest says {} frames, rows hold {frames}", m.frames))
+}
+
+/// Every problem in the dataset folder `dir`, checking every shard whatever the others hold: each shard's size
+/// and sha256 against the manifest (hashed on a few threads, never from a cache), each shard that opens is
+/// read and its frames decoded; a shard that does not open (missing, truncated, corrupt footer) is one problem
+/// naming it. Fails only when the manifest cannot be read.
+pub fn problems_in(dir: &std::path::Path) -> anyhow::Result<(Dataset, Vec<String>)> {
+    let (ds, unopened) =
+        Dataset::open_lenient(dir).with_context(|| format!("open dataset {}", dir.display()))?;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(4));
+    let sums = avdc_datasets::integrity::check_shards(dir, ds.manifest(), None, threads);
+    let mut p: Vec<String> = sums.damaged.iter().map(|d| d.to_string()).collect();
+    // A shard that cannot be read at all is said once (by the checksum pass).
+    let unreadable: Vec<String> = sums
+        .damaged
+        .iter()
+        .filter(|d| d.what.starts_with("cannot be read"))
+        .map(|d| format!("{}:", d.path.display()))
+        .collect();
+    p.extend(
+        unopened
+            .iter()
+            .filter(|u| !unreadable.iter().any(|r| u.starts_with(r.as_str())))
+            .cloned(),
+    );
+    p.extend(ds.verify_frames());
+    if unopened.is_empty() {
+        p.extend(frame_count_problem(&ds));
     }
-    p
+    Ok((ds, p))
 }
 
 /// Runs the subcommand.
 pub fn run(args: &VerifyArgs) -> anyhow::Result<i32> {
-    let ds =
-        Dataset::open(&args.dir).with_context(|| format!("open dataset {}", args.dir.display()))?;
-    let found = problems(&ds);
+    let (ds, found) = problems_in(&args.dir)?;
     for p in &found {
         println!("problem: {p}");
     }
