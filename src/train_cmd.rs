@@ -54,6 +54,31 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
         .map_err(|_| format!("bad duration {s:?} (examples: 55m, 1h30m, 90s)"))
 }
 
+/// A guidance weight: any finite float (NaN and infinities would turn every sample into NaN).
+fn guidance_arg(s: &str) -> Result<f64, String> {
+    let g: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number (valid: any finite number, e.g. 0, 1.5)"))?;
+    if g.is_finite() {
+        Ok(g)
+    } else {
+        Err(format!(
+            "{s} is not a valid guidance weight (valid: any finite number, e.g. 0, 1.5)"
+        ))
+    }
+}
+
+/// A count of 1 or more.
+fn positive_arg(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "{s:?} is out of range (valid: a whole number, 1 or more)"
+        )),
+    }
+}
+
 fn weights_arg(s: &str) -> Result<WeightsChoice, String> {
     WeightsChoice::parse(s).ok_or_else(|| format!("--weights must be ema or online, not {s:?}"))
 }
@@ -348,8 +373,8 @@ pub struct EvalArgs {
     /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps, else diffusion.sampling_timesteps.
     #[arg(long)]
     pub sampling: Option<String>,
-    /// Classifier-free guidance weight (float). Default: the run's sample.guidance.
-    #[arg(long)]
+    /// Classifier-free guidance weight (a finite float). Default: the run's sample.guidance.
+    #[arg(long, value_parser = guidance_arg)]
     pub guidance: Option<f64>,
     /// `ema` (default) or `online`.
     #[arg(long, default_value = "ema", value_parser = weights_arg)]
@@ -357,8 +382,8 @@ pub struct EvalArgs {
     /// Seed of the clip draws and the noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Videos per batch.
-    #[arg(long, default_value_t = 8)]
+    /// Videos per batch (1 or more).
+    #[arg(long, default_value_t = 8, value_parser = positive_arg)]
     pub batch: usize,
     /// JSON output.
     #[arg(long)]
@@ -453,12 +478,12 @@ pub struct SampleArgs {
     /// Output GIF; a PNG strip is written beside it.
     #[arg(long)]
     pub out: PathBuf,
-    /// Sampling steps (DDIM below 100, DDPM at 100). Default: the run's sample.steps, else
-    /// diffusion.sampling_timesteps.
+    /// Sampling steps, 1 up to the run's diffusion.timesteps (DDIM below it, DDPM at it). Default: the run's
+    /// sample.steps, else diffusion.sampling_timesteps.
     #[arg(long)]
     pub steps: Option<usize>,
-    /// Guidance weight (float). Default: the run's sample.guidance.
-    #[arg(long)]
+    /// Guidance weight (a finite float). Default: the run's sample.guidance.
+    #[arg(long, value_parser = guidance_arg)]
     pub guidance: Option<f64>,
     /// `ema` (default) or `online`.
     #[arg(long, default_value = "ema", value_parser = weights_arg)]

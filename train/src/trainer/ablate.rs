@@ -145,15 +145,39 @@ fn latest_step(run: &Path) -> Result<u64, TrainError> {
     Ok(store.load_latest()?.map_or(0, |c| c.info.step))
 }
 
-/// Runs (or continues) the ablation.
+/// Runs (or continues) the ablation. A first invocation that fails before any arm's run folder exists (a
+/// damaged dataset, a bad preset) removes the output folder it created, lock file included.
 pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
-    let t0 = Instant::now();
+    let created = !opts.out.exists();
+    if !avdc_checkpoints::lock::owns_folder(&opts.out, avdc_checkpoints::lock::RUN_MARKERS) {
+        return Err(avdc_checkpoints::LockError::NotOwned {
+            path: opts.out.clone(),
+            markers: avdc_checkpoints::lock::RUN_MARKERS.join(", "),
+        }
+        .into());
+    }
     std::fs::create_dir_all(&opts.out).map_err(|source| TrainError::Io {
         path: opts.out.clone(),
         source,
     })?;
     // One ablation process per output folder (each arm's run folder has its own lock as well).
-    let _lock = avdc_checkpoints::RunLock::acquire(&opts.out, &opts.command)?;
+    let lock = avdc_checkpoints::RunLock::acquire(&opts.out, &opts.command)?;
+    let result = ablate_locked(opts);
+    let arm_started = opts
+        .ablation
+        .arms()
+        .iter()
+        .any(|(arm, _)| opts.out.join(arm).exists());
+    if result.is_err() && created && !arm_started {
+        let _ = std::fs::remove_file(opts.out.join("lock"));
+        let _ = std::fs::remove_dir(&opts.out);
+    }
+    drop(lock);
+    result
+}
+
+fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
+    let t0 = Instant::now();
     let preset = super::RunConfig::load(&opts.config, &opts.sets)?;
     let total = opts.steps.unwrap_or(preset.train.steps);
     let every = opts.eval_every.max(1);

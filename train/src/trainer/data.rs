@@ -4,12 +4,72 @@
 //! sorted order ingest writes) is held out when `i % k == k − 1`. The split depends only on the dataset and `k`,
 //! so every tool (trainer milestones, `avdc-eval`, `avdc-ablate`) sees the same one.
 
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use avdc_datasets::Dataset;
+use avdc_datasets::integrity::CheckReport;
 use avdc_datasets::loader::{Batch, BatchBuilder, Cursor, Loader, LoaderConfig, LoaderError};
+use avdc_datasets::{Dataset, Manifest, ShardError};
 
+use super::TrainError;
 use super::config::RunConfig;
+
+/// The file in a run folder that caches each shard's checksum result by size and modification time.
+pub const DATASET_CHECKS_FILE: &str = "dataset-checks.json";
+
+/// Threads that hash a run's shards: the loader's own count (`data.threads`), at least 2.
+pub fn hash_threads(cfg: &RunConfig) -> usize {
+    cfg.data.threads.max(2)
+}
+
+/// Opens the dataset at `path` for training or evaluation, trusting nothing in it: every shard's size and
+/// sha256 are checked against the manifest first ([`avdc_datasets::integrity::check_shards`], on `threads`
+/// threads, cached in `cache` by size and modification time so a resume re-hashes only what changed), and a
+/// damaged dataset is refused naming every damaged shard and pointing at `avdc-data verify`.
+pub fn open_dataset(
+    path: &Path,
+    cache: Option<&Path>,
+    threads: usize,
+) -> Result<(Dataset, CheckReport), TrainError> {
+    let data_err = |source: ShardError| TrainError::Data {
+        path: path.to_path_buf(),
+        source: Box::new(source),
+    };
+    let manifest = Manifest::read(path).map_err(|e| data_err(e.into()))?;
+    let report = avdc_datasets::integrity::check_shards(path, &manifest, cache, threads);
+    if !report.damaged.is_empty() {
+        return Err(TrainError::DamagedData {
+            path: path.to_path_buf(),
+            problems: report.damaged.iter().map(|d| d.to_string()).collect(),
+        });
+    }
+    let ds = Dataset::open(path).map_err(|e| match e {
+        ShardError::Manifest(_) => data_err(e),
+        other => TrainError::DamagedData {
+            path: path.to_path_buf(),
+            problems: vec![other.to_string()],
+        },
+    })?;
+    Ok((ds, report))
+}
+
+/// The check in words, for the run's log: `dataset checked: 3 shards hashed, 2 from the checksum cache`.
+pub fn describe_check(r: &CheckReport) -> String {
+    format!(
+        "dataset checked against its manifest: {} shards hashed, {} from the checksum cache",
+        r.hashed, r.cached
+    )
+}
+
+/// The run folder a checkpoint path belongs to: `RUN` for `RUN` and for `RUN/checkpoints/<step>`.
+pub fn run_folder_of(checkpoint: &Path) -> PathBuf {
+    match checkpoint.parent() {
+        Some(parent) if parent.file_name().is_some_and(|n| n == "checkpoints") => parent
+            .parent()
+            .map_or_else(|| checkpoint.to_path_buf(), Path::to_path_buf),
+        _ => checkpoint.to_path_buf(),
+    }
+}
 
 /// Indices of the held-out videos of a dataset of `n` videos.
 pub fn holdout_videos(n: usize, every: usize) -> Vec<usize> {

@@ -12,11 +12,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use avdc_datasets::Dataset;
 use burn::tensor::Device;
 use serde::Serialize;
 
 use super::TrainError;
+use super::config::RunConfig;
 use super::data::{eval_batches, holdout_videos};
 use super::generate::{generate, last_frame_mse};
 use super::load::{WeightsChoice, open_checkpoint};
@@ -114,16 +114,64 @@ fn same_dir(a: &Path, b: &Path) -> bool {
     }
 }
 
+/// Refuses a sampling-step count the run's diffusion cannot take: 0, or more than its `diffusion.timesteps`
+/// (DDIM walks a subset of the trained timesteps). `flag` names the option for the message.
+pub fn check_steps(
+    flag: &'static str,
+    steps: Option<usize>,
+    cfg: &RunConfig,
+) -> Result<(), TrainError> {
+    let t = cfg.diffusion.timesteps;
+    match steps {
+        Some(s) if s == 0 || s > t => Err(TrainError::Usage {
+            flag,
+            reason: format!(
+                "{s} sampling steps is out of range: this run's diffusion has {t} timesteps, so the valid range is 1..={t} ({t} = DDPM)"
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// Tells the user (stderr) which damaged checkpoints were skipped for an older valid one.
+pub fn warn_skipped(skipped: &[(PathBuf, String)]) {
+    for (p, why) in skipped {
+        eprintln!("warning: skipped damaged checkpoint {}: {why}", p.display());
+    }
+}
+
+/// Refuses a guidance weight that is NaN or infinite.
+pub fn check_guidance(guidance: Option<f64>) -> Result<(), TrainError> {
+    match guidance {
+        Some(g) if !g.is_finite() => Err(TrainError::Usage {
+            flag: "--guidance",
+            reason: format!("{g} is not a guidance weight: the valid range is any finite number"),
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// Runs the evaluation.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, TrainError> {
+    if opts.batch == 0 {
+        return Err(TrainError::Usage {
+            flag: "--batch",
+            reason: "0 videos per batch: the valid range is 1 or more".into(),
+        });
+    }
+    check_guidance(opts.guidance)?;
     let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
+    warn_skipped(&loaded.skipped);
     let cfg = &loaded.config;
-    let dataset = Arc::new(
-        Dataset::open(&opts.data).map_err(|source| TrainError::Data {
-            path: opts.data.clone(),
-            source: Box::new(source),
-        })?,
-    );
+    check_steps("--sampling", opts.steps, cfg)?;
+    let run = super::data::run_folder_of(&loaded.checkpoint);
+    let cache = run.join(super::data::DATASET_CHECKS_FILE);
+    let (dataset, _) = super::data::open_dataset(
+        &opts.data,
+        run.join("config.toml").is_file().then_some(cache.as_path()),
+        super::data::hash_threads(cfg),
+    )?;
+    let dataset = Arc::new(dataset);
     let n_videos = dataset.len();
     let (videos, split) = if same_dir(&opts.data, &cfg.data.path) {
         let h = holdout_videos(n_videos, cfg.data.holdout_every);

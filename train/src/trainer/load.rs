@@ -53,6 +53,8 @@ pub struct LoadedModel {
     pub checkpoint: PathBuf,
     /// The weight file's bytes (for provenance hashes).
     pub weights_bytes: Vec<u8>,
+    /// Newer checkpoints of the run that were damaged and skipped, with the reason (to tell the user).
+    pub skipped: Vec<(PathBuf, String)>,
 }
 
 /// Opens `path`: a run folder (newest valid checkpoint) or a checkpoint folder (has `state.json`).
@@ -114,5 +116,6 @@ pub fn open_checkpoint(
         state,
         checkpoint: ck.info.path.clone(),
         weights_bytes: bytes,
+        skipped: ck.skipped.clone(),
     })
 }

@@ -57,6 +57,27 @@ pub enum TrainError {
         /// The reason.
         source: Box<dyn std::error::Error + Send + Sync>,
     },
+    /// The dataset's shards do not match its manifest (missing, truncated, rewritten, corrupt): nothing is
+    /// trained or evaluated on it.
+    #[error(
+        "dataset {path} is damaged: {}; run `avdc-data verify {}` for the full report",
+        problems.join("; "),
+        path.display()
+    )]
+    DamagedData {
+        /// The dataset folder.
+        path: PathBuf,
+        /// One message per damaged shard, naming it.
+        problems: Vec<String>,
+    },
+    /// A command-line value is out of its valid range (exit code 2).
+    #[error("{flag}: {reason}")]
+    Usage {
+        /// The flag, as typed (`--steps`).
+        flag: &'static str,
+        /// What is wrong and the valid range.
+        reason: String,
+    },
     /// The loader failed.
     #[error(transparent)]
     Loader(#[from] avdc_datasets::loader::LoaderError),
@@ -127,10 +148,13 @@ pub enum TrainError {
 }
 
 impl TrainError {
-    /// The process exit code for this error: 3 when the run is locked by another process, else 1.
+    /// The process exit code for this error: 3 when the run is locked by another process, 2 for a value out of
+    /// range or a `--run`/`--out` folder that is not the tool's own, else 1.
     pub fn exit_code(&self) -> i32 {
         match self {
+            TrainError::Locked(avdc_checkpoints::LockError::NotOwned { .. }) => 2,
             TrainError::Locked(_) => 3,
+            TrainError::Usage { .. } => 2,
             _ => 1,
         }
     }

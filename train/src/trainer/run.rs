@@ -12,7 +12,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use avdc_checkpoints::{CheckpointStore, Retention, RunLock};
-use avdc_datasets::Dataset;
 use avdc_datasets::loader::{Batch, Cursor, Loader};
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -145,8 +144,46 @@ fn tensor4(data: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
 }
 
 /// Runs (or continues) a training run. See the module docs for when it stops.
+///
+/// A start that fails before the run has a checkpoint (a bad path, a damaged or empty dataset, a loader error
+/// at the first batch) takes back what it wrote — `config.toml`, `metrics.csv`, samples, the checksum cache,
+/// `checkpoints/`, the lock file, and the run folder itself when this call created it — so the corrected
+/// command starts cleanly instead of finding a run that exists. A run that had a `config.toml` before is never
+/// touched this way.
 pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
-    let _lock = RunLock::acquire(&opts.run, &opts.command)?;
+    let created = !opts.run.exists();
+    let lock = RunLock::acquire(&opts.run, &opts.command)?;
+    let had_config = opts.run.join("config.toml").exists();
+    let result = train_locked(opts);
+    if result.is_err() && !had_config {
+        discard_failed_start(&opts.run, created);
+    }
+    drop(lock);
+    result
+}
+
+/// Removes what a failed first start wrote into `run` (see [`train`]), unless a checkpoint was written.
+fn discard_failed_start(run: &Path, created: bool) {
+    let checkpoints = run.join("checkpoints");
+    let has_checkpoint = CheckpointStore::open(run)
+        .and_then(|s| s.list())
+        .is_ok_and(|l| !l.is_empty());
+    if has_checkpoint {
+        return;
+    }
+    for f in ["config.toml", "metrics.csv", data::DATASET_CHECKS_FILE] {
+        let _ = std::fs::remove_file(run.join(f));
+    }
+    let _ = std::fs::remove_file(checkpoints.join("latest"));
+    let _ = std::fs::remove_dir(&checkpoints);
+    let _ = std::fs::remove_dir_all(run.join("samples"));
+    let _ = std::fs::remove_file(run.join("lock"));
+    if created {
+        let _ = std::fs::remove_dir(run);
+    }
+}
+
+fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let (cfg, existed) = resolve_config(opts)?;
     cfg.validate()?;
     let t0 = Instant::now();
@@ -154,12 +191,12 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let ad = device.clone().autodiff();
 
     // Data and text.
-    let dataset = Arc::new(
-        Dataset::open(&cfg.data.path).map_err(|source| TrainError::Data {
-            path: cfg.data.path.clone(),
-            source: Box::new(source),
-        })?,
-    );
+    let (dataset, check) = data::open_dataset(
+        &cfg.data.path,
+        Some(&opts.run.join(data::DATASET_CHECKS_FILE)),
+        data::hash_threads(&cfg),
+    )?;
+    let dataset = Arc::new(dataset);
     let (mut embedder, cached) = build_embedder(&cfg.text, &cfg.data.path, &device)?;
     let text_id = embedder.identity().to_string();
     let text_full_id = embedder.identity().id.clone();
@@ -182,7 +219,7 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let mut rng = DiffusionRng::new(cfg.train.seed);
     let mut ema;
     let mut checkpoint = None;
-    let mut log = Vec::new();
+    let mut log = vec![data::describe_check(&check)];
     match store.load_latest()? {
         Some(ck) => {
             for (p, why) in &ck.skipped {
@@ -276,8 +313,10 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             ));
         }
     }
-    // Written only now that data, text encoder, model and checkpoint all loaded: a first start that fails on a
-    // bad path leaves no config behind to block the corrected retry.
+    // The loader is built before anything is written: a dataset with no training videos is refused here.
+    let mut loader: Loader = data::train_loader(Arc::clone(&dataset), &cfg, cursor)?;
+    // Written only now that data, text encoder, model, checkpoint and loader all loaded: a first start that
+    // fails on a bad path leaves no config behind to block the corrected retry.
     save_config(&opts.run, &cfg)?;
     let mut metrics =
         Metrics::open(&opts.run.join("metrics.csv"), step).map_err(|source| TrainError::Io {
@@ -340,7 +379,6 @@ pub fn train(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         });
     }
 
-    let mut loader: Loader = data::train_loader(Arc::clone(&dataset), &cfg, cursor)?;
     let mut step_secs: Option<f64> = None;
     // Before the first save is timed, assume 400 MB/s for model + EMA + two Adam moments (f32).
     let param_bytes: usize = model

@@ -65,8 +65,11 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
             ),
         });
     }
+    super::eval::check_guidance(opts.guidance)?;
     let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
+    super::eval::warn_skipped(&loaded.skipped);
     let cfg = &loaded.config;
+    super::eval::check_steps("--steps", opts.steps, cfg)?;
     let img = image::open(&opts.image)
         .map_err(|e| TrainError::Io {
             path: opts.image.clone(),

@@ -1,9 +1,0 @@
-//! The integration tests of `avdc-pickle` as one test binary: each module below was a binary of its own, and
-//! one binary links the crate and its dependencies once instead of once per file (the cold test build).
-
-mod common;
-mod action_pkl;
-mod bridge_pickles;
-mod hostile;
-mod npy;
-mod torch_checkpoint;
