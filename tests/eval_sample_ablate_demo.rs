@@ -92,6 +92,43 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
     for f in &frames {
         assert_eq!(f.buffer().dimensions(), (256, 256), "GIF frame size");
     }
+    // Values out of range are usage errors (exit 2) naming the flag and the valid range, and write nothing.
+    let bad_gif = tmp.path().join("bad.gif");
+    for (flag, value, range) in [
+        ("--guidance", "NaN", "finite number"),
+        ("--guidance", "inf", "finite number"),
+        ("--steps", "101", "1..=100"),
+        ("--steps", "0", "1..=100"),
+    ] {
+        let mut a = args(&["--run"]);
+        a.extend([
+            p(&r),
+            "--image".into(),
+            p(&frame),
+            "--out".into(),
+            p(&bad_gif),
+        ]);
+        a.extend(args(&["--text", "door open", flag, value]));
+        let t = expect_code(
+            &run("avdc-sample", &a),
+            2,
+            &format!("sample {flag} {value}"),
+        );
+        assert!(t.contains(flag) && t.contains(range), "{flag} {value}: {t}");
+        assert!(!bad_gif.exists() && !bad_gif.with_extension("png").exists());
+    }
+    for (flag, value, range) in [
+        ("--batch", "0", "1 or more"),
+        ("--guidance", "NaN", "finite number"),
+        ("--sampling", "ddim:500", "1..=100"),
+    ] {
+        let mut a = args(&["--run"]);
+        a.extend([p(&r), "--data".into(), p(&dataset())]);
+        a.extend(args(&["--samples", "1", flag, value]));
+        let t = expect_code(&run("avdc-eval", &a), 2, &format!("eval {flag} {value}"));
+        assert!(t.contains(flag) && t.contains(range), "{flag} {value}: {t}");
+    }
+
     let strip = image::open(gif.with_extension("png")).unwrap().to_rgb8();
     // The strip is the 4 frames side by side with thin separators.
     assert_eq!(strip.height(), 256, "strip {:?}", strip.dimensions());

@@ -426,3 +426,453 @@ fn describe_cli_counts_paper_presets() {
         assert_eq!(j["total_params"].as_u64(), Some(want), "{preset}");
     }
 }
+
+// ---------------------------------------------------------------------------------------------------------------
+// Trust nothing read: damaged datasets and checkpoints, on real files derived from the fixtures.
+// The `avdc-data` cases live here because they share the damaged datasets with the training tools.
+
+/// Runs `avdc-data ARGS`.
+fn data(a: &[String]) -> std::process::Output {
+    run("avdc-data", a)
+}
+
+/// `avdc-train` args for a new run on dataset `ds` (tiny, small sets) plus `extra`.
+fn train_on(ds: &Path, run_dir: &Path, extra: &[&str]) -> Vec<String> {
+    let mut a = args(&["--config"]);
+    a.push(p(&tiny_preset()));
+    a.push("--run".into());
+    a.push(p(run_dir));
+    let mut sets = small_sets();
+    sets.push(format!("data.path={}", ds.display()));
+    sets.push("train.steps=6".into());
+    a.extend(set_args(&sets));
+    a.extend(args(extra));
+    a
+}
+
+/// `avdc-data verify` checks every shard: each kind of damage alone exits 4 naming the shard (truncated,
+/// deleted and footer-corrupt shards used to stop it with exit 1), all four at once are each reported in one
+/// run, the good shards are not, and verify writes nothing. `list`, `stats` and `export` on a dataset whose
+/// shard does not open fail naming it and pointing at `avdc-data verify`, and export leaves no output.
+#[test]
+fn verify_checks_every_shard_and_the_data_tools_name_the_damaged_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = sharded_dataset();
+    let kinds = [
+        Damage::Truncate,
+        Damage::Delete,
+        Damage::FooterCorrupt,
+        Damage::FlipByte,
+    ];
+    for (k, how) in kinds.into_iter().enumerate() {
+        let ds = copy_dataset(&good, &tmp.path().join(format!("one-{k}")));
+        let name = damage(&ds, 1, how);
+        let before = tree(&ds);
+        let t = expect_code(
+            &data(&args(&["verify", &p(&ds)])),
+            4,
+            &format!("verify, {how:?}"),
+        );
+        assert!(
+            t.lines()
+                .any(|l| l.starts_with("problem: ") && l.contains(&name)),
+            "{how:?}: {name} not named: {t}"
+        );
+        assert_eq!(tree(&ds), before, "verify changed the dataset folder");
+        if how == Damage::FlipByte {
+            continue; // the shard still opens: only a checksum (verify, the trainer) finds it
+        }
+        for sub in ["list", "stats"] {
+            let t = expect_code(&data(&args(&[sub, &p(&ds)])), 1, sub);
+            assert!(
+                t.contains(&name) && t.contains("avdc-data verify"),
+                "{sub}, {how:?}: {t}"
+            );
+        }
+        let out = tmp.path().join(format!("export-{k}"));
+        let t = expect_code(
+            &data(&args(&[
+                "export",
+                &p(&ds),
+                "--video",
+                "0",
+                "--out",
+                &p(&out),
+            ])),
+            1,
+            "export",
+        );
+        assert!(t.contains(&name), "export, {how:?}: {t}");
+        assert!(!out.exists(), "export left {}", out.display());
+    }
+
+    let ds = copy_dataset(&good, &tmp.path().join("all"));
+    let names: Vec<String> = kinds
+        .into_iter()
+        .enumerate()
+        .map(|(i, how)| damage(&ds, i, how))
+        .collect();
+    let o = data(&args(&["verify", &p(&ds)]));
+    let t = expect_code(&o, 4, "verify, four damaged shards");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let problems: Vec<&str> = stdout
+        .lines()
+        .filter(|l| l.starts_with("problem: "))
+        .collect();
+    for (name, how) in names.iter().zip(kinds) {
+        assert!(
+            problems.iter().any(|l| l.contains(name.as_str())),
+            "{how:?} shard {name} not reported: {t}"
+        );
+    }
+    for i in names.len()..manifest(&ds)["shards"].as_array().unwrap().len() {
+        let fine = shard_name(&ds, i);
+        assert!(
+            !problems.iter().any(|l| l.contains(&fine)),
+            "good shard {fine} reported: {t}"
+        );
+    }
+    assert!(
+        stdout.contains(&format!("{} problems in", problems.len())),
+        "{t}"
+    );
+}
+
+/// `avdc-data export` never writes an undecodable PNG: a stored PNG frame whose compressed data was zeroed
+/// (header and trailer intact) fails naming the shard, the row and the frame, and nothing is written; a good
+/// video exports to PNG files that all decode.
+#[test]
+fn export_decodes_every_frame_before_writing_any() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = copy_dataset(&dataset(), &tmp.path().join("ds"));
+    let (file, start, len, frames0) = {
+        let d = avdc_datasets::Dataset::open(&ds).unwrap();
+        let map = d.shards()[0].mapped().as_ptr() as usize;
+        let row = d.row(3).unwrap();
+        let f = row.frame(5).unwrap();
+        let frames0 = d.row(0).unwrap().num_frames();
+        (
+            ds.join(&d.manifest().shards[0].file),
+            f.as_ptr() as usize - map,
+            f.len(),
+            frames0,
+        )
+    };
+    let mut bytes = std::fs::read(&file).unwrap();
+    bytes[start + 200..start + len - 200].fill(0);
+    std::fs::write(&file, &bytes).unwrap();
+
+    let out = tmp.path().join("bad");
+    let t = expect_code(
+        &data(&args(&[
+            "export",
+            &p(&ds),
+            "--video",
+            "3",
+            "--out",
+            &p(&out),
+        ])),
+        1,
+        "export of a video with an undecodable frame",
+    );
+    assert!(
+        t.contains("shard-00000.arrow row 3") && t.contains("frame 5"),
+        "shard, row and frame not named: {t}"
+    );
+    assert!(!out.exists(), "export left {}", out.display());
+
+    let out = tmp.path().join("good");
+    expect_code(
+        &data(&args(&[
+            "export",
+            &p(&ds),
+            "--video",
+            "0",
+            "--out",
+            &p(&out),
+        ])),
+        0,
+        "export of a good video",
+    );
+    let files = tree(&out);
+    assert_eq!(files.len(), frames0, "{files:?}");
+    for f in files {
+        image::open(out.join(&f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+    }
+}
+
+/// `avdc-data list` prints one record per line whatever the names hold: tab, newline, carriage return, an
+/// escape sequence and a backslash in a task text are escaped in the table, and `--json` is valid JSON that
+/// gives the text back exactly.
+#[test]
+fn list_escapes_control_characters_in_names() {
+    use avdc_datasets::shard::ShardWriterOptions;
+    use avdc_datasets::{Manifest, ShardWriter};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let src = avdc_datasets::Dataset::open(&dataset()).unwrap();
+    let hostile = "door\topen\nnow\r\u{1b}[31m red \\ end";
+    let mut records: Vec<_> = (0..src.len())
+        .map(|i| src.row(i).unwrap().to_record().unwrap())
+        .collect();
+    records[0].task = hostile.to_string();
+    let ds = tmp.path().join("ds");
+    std::fs::create_dir_all(&ds).unwrap();
+    let mut w = ShardWriter::new(&ds, ShardWriterOptions::default());
+    let mut shards = w.write(&records, src.codec_of(0).unwrap()).unwrap();
+    shards.extend(w.finish().unwrap());
+    Manifest::new("test", "0", serde_json::json!({}), shards)
+        .write(&ds)
+        .unwrap();
+
+    let o = data(&args(&["list", &p(&ds)]));
+    let t = expect_code(&o, 0, "list");
+    let stdout = String::from_utf8(o.stdout.clone()).unwrap();
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1 + records.len(), "one line per record: {t}");
+    for l in &lines {
+        assert_eq!(l.matches('\t').count(), 7, "8 fields: {l:?}");
+        assert!(!l.contains('\r') && !l.contains('\u{1b}'), "{l:?}");
+    }
+    assert!(
+        lines[1].contains("door\\topen\\nnow\\r\\u{1b}[31m red \\\\ end"),
+        "{:?}",
+        lines[1]
+    );
+
+    let o = data(&args(&["list", &p(&ds), "--json"]));
+    expect_code(&o, 0, "list --json");
+    let stdout = String::from_utf8(o.stdout.clone()).unwrap();
+    let rows: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l:?}")))
+        .collect();
+    assert_eq!(rows.len(), records.len());
+    assert_eq!(rows[0]["task"].as_str(), Some(hostile));
+}
+
+/// The training tools check every shard against the manifest's sha256 when they open a dataset: a run records
+/// the result per shard (by size and modification time) in its folder, a resume takes it from there instead of
+/// re-hashing, and a shard changed since is hashed again and refused by `avdc-train --resume`, `avdc-eval`,
+/// `avdc-finetune`, `avdc-ablate` and a new `avdc-train` run, each naming the shard and `avdc-data verify`,
+/// training nothing and leaving no run folder behind.
+#[test]
+fn training_tools_refuse_a_damaged_dataset_and_resume_from_the_checksum_cache() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = copy_dataset(&sharded_dataset(), &tmp.path().join("ds"));
+    let n = manifest(&ds)["shards"].as_array().unwrap().len();
+    let r = tmp.path().join("run");
+    let t = expect_code(
+        &run("avdc-train", &train_on(&ds, &r, &["--max-steps", "1"])),
+        0,
+        "first step",
+    );
+    assert!(
+        t.contains(&format!("{n} shards hashed, 0 from the checksum cache")),
+        "{t}"
+    );
+    assert!(r.join("dataset-checks.json").is_file());
+    let t = expect_code(
+        &run("avdc-train", &resume_args(&r, &["--max-steps", "2"])),
+        0,
+        "resume",
+    );
+    assert!(
+        t.contains(&format!("0 shards hashed, {n} from the checksum cache")),
+        "{t}"
+    );
+    assert_eq!(latest_step(&r), 2);
+
+    let name = damage(&ds, 2, Damage::FlipByte);
+    let refused = |what: &str, o: &std::process::Output| {
+        let t = expect_code(o, 1, what);
+        assert!(
+            t.contains(&name) && t.contains("sha256") && t.contains("avdc-data verify"),
+            "{what}: shard not named: {t}"
+        );
+    };
+    refused(
+        "resume",
+        &run("avdc-train", &resume_args(&r, &["--max-steps", "3"])),
+    );
+    assert_eq!(latest_step(&r), 2, "a refused resume trained");
+
+    let mut a = args(&["--run"]);
+    a.extend([p(&r), "--data".into(), p(&ds)]);
+    a.extend(args(&["--samples", "1", "--sampling", "ddim:2"]));
+    refused("eval", &run("avdc-eval", &a));
+
+    let ft = tmp.path().join("ft");
+    let mut a = args(&["--from"]);
+    a.extend([p(&r), "--data".into(), p(&ds), "--run".into(), p(&ft)]);
+    a.extend(args(&["--steps", "1"]));
+    refused("finetune", &run("avdc-finetune", &a));
+    assert!(!ft.exists(), "a refused fine-tune left {:?}", tree(&ft));
+
+    let abl = tmp.path().join("abl");
+    let mut a = args(&["first-frame", "--config"]);
+    a.extend([
+        p(&tiny_preset()),
+        "--data".into(),
+        p(&ds),
+        "--out".into(),
+        p(&abl),
+    ]);
+    a.extend(args(&["--steps", "1", "--eval-samples", "1"]));
+    a.extend(set_args(&small_sets()));
+    refused("ablate", &run("avdc-ablate", &a));
+    assert!(!abl.exists(), "a refused ablation left {:?}", tree(&abl));
+
+    let fresh = tmp.path().join("fresh");
+    refused("new run", &run("avdc-train", &train_on(&ds, &fresh, &[])));
+    assert!(!fresh.exists(), "a refused start left {:?}", tree(&fresh));
+
+    // A truncated shard is refused by its size, without hashing.
+    let cut = damage(&ds, 0, Damage::Truncate);
+    let t = expect_code(
+        &run("avdc-train", &resume_args(&r, &["--max-steps", "3"])),
+        1,
+        "resume on a truncated shard",
+    );
+    assert!(t.contains(&cut) && t.contains("truncated"), "{t}");
+}
+
+/// A frame that fails to decode during training names the shard file, the row in it and the video; a start
+/// that fails so (before its first checkpoint) leaves no run folder.
+#[test]
+fn a_frame_that_fails_to_decode_in_training_names_shard_row_and_video() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = copy_dataset(&dataset(), &tmp.path().join("ds"));
+    let (file, spans) = {
+        let d = avdc_datasets::Dataset::open(&ds).unwrap();
+        let map = d.shards()[0].mapped().as_ptr() as usize;
+        let mut spans = Vec::new();
+        for i in 0..d.len() {
+            let row = d.row(i).unwrap();
+            for t in 0..row.num_frames() {
+                let f = row.frame(t).unwrap();
+                spans.push((f.as_ptr() as usize - map, f.len()));
+            }
+        }
+        (ds.join(&d.manifest().shards[0].file), spans)
+    };
+    let mut bytes = std::fs::read(&file).unwrap();
+    for (start, len) in spans {
+        bytes[start + 200..start + len - 200].fill(0);
+    }
+    std::fs::write(&file, &bytes).unwrap();
+    // The manifest is made to match, so only decoding finds the damage.
+    let mpath = ds.join("manifest.json");
+    let mut m = manifest(&ds);
+    m["shards"][0]["sha256"] = hex::encode(Sha256::digest(&bytes)).into();
+    std::fs::write(&mpath, serde_json::to_vec_pretty(&m).unwrap()).unwrap();
+
+    let r = tmp.path().join("run");
+    let t = expect_code(
+        &run("avdc-train", &train_on(&ds, &r, &[])),
+        1,
+        "training on undecodable frames",
+    );
+    assert!(
+        t.contains("shard-00000.arrow row ") && t.contains(", video ") && t.contains(" frame "),
+        "shard, row and video not named: {t}"
+    );
+    assert!(!r.exists(), "a failed start left {:?}", tree(&r));
+}
+
+/// A failed start leaves nothing that blocks the next correct one: a dataset with no videos is refused
+/// before `config.toml` is written and the run folder it created is removed, so the corrected command (same
+/// `--run`, no `--resume`) starts. A `--run` that is an existing folder of something else is refused as a
+/// usage error and left exactly as it was (no lock file, no `checkpoints/`).
+#[test]
+fn a_failed_start_leaves_nothing_behind_and_foreign_folders_get_no_lock() {
+    let tmp = tempfile::tempdir().unwrap();
+    let empty = copy_dataset(&dataset(), &tmp.path().join("empty"));
+    let mut m = manifest(&empty);
+    for s in m["shards"].as_array().unwrap() {
+        std::fs::remove_file(empty.join(s["file"].as_str().unwrap())).unwrap();
+    }
+    m["shards"] = serde_json::json!([]);
+    m["videos"] = 0.into();
+    m["frames"] = 0.into();
+    std::fs::write(
+        empty.join("manifest.json"),
+        serde_json::to_vec_pretty(&m).unwrap(),
+    )
+    .unwrap();
+
+    let r = tmp.path().join("run");
+    let t = expect_code(
+        &run("avdc-train", &train_on(&empty, &r, &["--max-steps", "1"])),
+        1,
+        "start on a dataset with no videos",
+    );
+    assert!(t.contains(&p(&empty)), "dataset not named: {t}");
+    assert!(!r.exists(), "a failed start left {:?}", tree(&r));
+    expect_code(
+        &run(
+            "avdc-train",
+            &train_on(&dataset(), &r, &["--max-steps", "1"]),
+        ),
+        0,
+        "the corrected start",
+    );
+    assert_eq!(latest_step(&r), 1);
+
+    let foreign = tmp.path().join("photos");
+    std::fs::create_dir(&foreign).unwrap();
+    std::fs::write(foreign.join("holiday.jpg"), b"not a run").unwrap();
+    let t = expect_code(
+        &run(
+            "avdc-train",
+            &train_on(&dataset(), &foreign, &["--max-steps", "1"]),
+        ),
+        2,
+        "--run at a foreign folder",
+    );
+    assert!(
+        t.contains(&p(&foreign)) && t.contains("not a run folder"),
+        "{t}"
+    );
+    assert_eq!(tree(&foreign), vec!["holiday.jpg".to_string()]);
+}
+
+/// A checkpoint whose safetensors header is broken but whose checksum in `state.json` matches is damage like
+/// any other: `--resume` falls back to the previous checkpoint, says which one it skipped and why, and
+/// continues from there.
+#[test]
+fn a_broken_safetensors_header_with_a_matching_checksum_falls_back() {
+    let tmp = tempfile::tempdir().unwrap();
+    let r = tmp.path().join("run");
+    expect_code(
+        &run("avdc-train", &train_args(&r, &["--max-steps", "2"])),
+        0,
+        "two steps",
+    );
+    let ck = ckpt(&r, 2);
+    let victim = ck.join("model.safetensors");
+    let mut bytes = std::fs::read(&victim).unwrap();
+    // The header's length now runs past the end of the file.
+    let too_long = bytes.len() as u64 * 2;
+    bytes[..8].copy_from_slice(&too_long.to_le_bytes());
+    std::fs::write(&victim, &bytes).unwrap();
+    let sp = ck.join("state.json");
+    let mut state: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&sp).unwrap()).unwrap();
+    state["files"]["model.safetensors"]["sha256"] = hex::encode(Sha256::digest(&bytes)).into();
+    std::fs::write(&sp, serde_json::to_vec_pretty(&state).unwrap()).unwrap();
+
+    let t = expect_code(
+        &run("avdc-train", &resume_args(&r, &["--max-steps", "3"])),
+        0,
+        "resume past a broken header",
+    );
+    assert!(
+        t.contains("skipped damaged checkpoint")
+            && t.contains(&p(&ck))
+            && t.contains("not a valid safetensors"),
+        "{t}"
+    );
+    assert!(t.contains("at step 1"), "did not resume from step 1: {t}");
+    assert_eq!(latest_step(&r), 3);
+}

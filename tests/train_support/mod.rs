@@ -99,6 +99,8 @@ pub fn bin(name: &str) -> &'static str {
         "avdc-sample" => env!("CARGO_BIN_EXE_avdc-sample"),
         "avdc-ablate" => env!("CARGO_BIN_EXE_avdc-ablate"),
         "avdc-demo" => env!("CARGO_BIN_EXE_avdc-demo"),
+        "avdc-data" => env!("CARGO_BIN_EXE_avdc-data"),
+        "avdc-ingest" => env!("CARGO_BIN_EXE_avdc-ingest"),
         other => panic!("unknown binary {other}"),
     }
 }
@@ -185,4 +187,117 @@ pub fn assert_same_weights(a: &Path, b: &Path, what: &str) {
             b.display()
         );
     }
+}
+
+static SHARDED: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+
+/// The bundled Meta-World videos ingested by the real `avdc-ingest` into several small shards
+/// (`--shard-size 3M`), once per test binary: a dataset where one damaged shard sits among good ones.
+pub fn sharded_dataset() -> PathBuf {
+    SHARDED
+        .get_or_init(|| {
+            let src = avdc_testdata::data("metaworld-avdc-dense");
+            let dir = tempfile::tempdir().unwrap();
+            let out = dir.path().join("ds");
+            let o = Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
+                .arg(&src)
+                .arg("--out")
+                .arg(&out)
+                .args(["--shard-size", "3M", "-q"])
+                .output()
+                .unwrap();
+            assert!(o.status.success(), "avdc-ingest failed: {}", text(&o));
+            let m = manifest(&out);
+            let n = m["shards"].as_array().map_or(0, Vec::len);
+            assert!(n >= 4, "expected at least 4 shards, got {n}");
+            (dir, out)
+        })
+        .1
+        .clone()
+}
+
+/// A dataset's `manifest.json`, parsed.
+pub fn manifest(ds: &Path) -> serde_json::Value {
+    let path = ds.join("manifest.json");
+    serde_json::from_slice(&std::fs::read(&path).unwrap())
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The file name of shard `i` of a dataset, from its manifest.
+pub fn shard_name(ds: &Path, i: usize) -> String {
+    manifest(ds)["shards"][i]["file"]
+        .as_str()
+        .unwrap_or_else(|| panic!("{}: no shard {i}", ds.display()))
+        .to_string()
+}
+
+/// Copies a dataset folder (its files; a dataset folder is flat) to `dst`.
+pub fn copy_dataset(src: &Path, dst: &Path) -> PathBuf {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap().flatten() {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), dst.join(e.file_name())).unwrap();
+        }
+    }
+    dst.to_path_buf()
+}
+
+/// What happens to a shard file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Damage {
+    /// Cut to half its length.
+    Truncate,
+    /// Removed.
+    Delete,
+    /// Its Arrow footer (the flatbuffer before the trailing length and magic) overwritten.
+    FooterCorrupt,
+    /// One byte in the middle flipped (same size; the sha256 no longer matches).
+    FlipByte,
+}
+
+/// Damages shard `i` of the dataset at `ds` in place; returns the shard's file name.
+pub fn damage(ds: &Path, i: usize, how: Damage) -> String {
+    let name = shard_name(ds, i);
+    let path = ds.join(&name);
+    match how {
+        Damage::Delete => std::fs::remove_file(&path).unwrap(),
+        Damage::Truncate => {
+            let f = std::fs::OpenOptions::new().write(true).open(&path).unwrap();
+            let len = f.metadata().unwrap().len();
+            f.set_len(len / 2).unwrap();
+        }
+        Damage::FooterCorrupt => {
+            let mut b = std::fs::read(&path).unwrap();
+            let len = b.len();
+            let footer = u32::from_le_bytes(b[len - 10..len - 6].try_into().unwrap()) as usize;
+            b[len - 10 - footer..len - 10].fill(0xAB);
+            std::fs::write(&path, b).unwrap();
+        }
+        Damage::FlipByte => {
+            let mut b = std::fs::read(&path).unwrap();
+            let mid = b.len() / 2;
+            b[mid] ^= 0xFF;
+            std::fs::write(&path, b).unwrap();
+        }
+    }
+    name
+}
+
+/// Every path under `dir` (relative, sorted), for "nothing was left behind" checks.
+pub fn tree(dir: &Path) -> Vec<String> {
+    fn walk(base: &Path, dir: &Path, out: &mut Vec<String>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let p = e.path();
+            out.push(p.strip_prefix(base).unwrap().display().to_string());
+            if p.is_dir() {
+                walk(base, &p, out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    if dir.exists() {
+        walk(dir, dir, &mut out);
+    }
+    out.sort();
+    out
 }
