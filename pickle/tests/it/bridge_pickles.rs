@@ -1,6 +1,6 @@
 //! The three pickles of a Bridge raw trajectory (protocol 4, numpy 1.24), read from the bridge-sample fixture.
 
-mod common;
+use crate::common;
 
 use avdc_pickle::{ByteOrder, DtypeKind, Value, load_file};
 use common::{CARROT, CARROT_DATED, bridge_traj};

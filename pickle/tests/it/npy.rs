@@ -1,6 +1,6 @@
 //! `.npy` parsing: hand-built numeric files of every header version, and Bridge's object-array `out.npy`.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

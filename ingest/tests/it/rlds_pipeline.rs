@@ -1,7 +1,7 @@
 //! RLDS through the whole ingest pipeline (auto-detection, parallel load, shards, manifest): written with our
 //! writer, ingested with `--jobs 1` and `--jobs 2`, and a corrupt record listed in the manifest's rejects.
 
-mod rlds_common;
+use crate::rlds_common;
 
 use avdc_ingest::pipeline::{IngestConfig, ingest};
 use avdc_ingest::rlds::writer::write_bridge_dataset;

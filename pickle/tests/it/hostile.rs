@@ -1,7 +1,7 @@
 //! Malformed and hostile pickles: every failure is a typed error naming the opcode/offset, never a panic, a hang
 //! or a huge allocation. Fuzz-ish passes run over truncated and garbled versions of the real fixture files.
 
-mod common;
+use crate::common;
 
 use avdc_pickle::{Limits, PickleError, Value, load, load_with};
 use common::{CARROT, CARROT_DATED, bridge_npy, bridge_traj};

@@ -5,7 +5,7 @@
 //! shipped set: p_sample t in [99, 60, 1, 0], steps of S = 3, loops S in {3, 10} × w in {0, 2},
 //! T = 100 from meta.json `config.timesteps`).
 
-mod diffusion_fixtures;
+use crate::diffusion_fixtures;
 
 use avdc_train::diffusion::{GaussianDiffusion, StoredNoise, ddim_time_pairs};
 use burn::tensor::{Int, Tensor};

@@ -21,8 +21,8 @@ use avdc_train::model::{AvdcUnet, NamedTensor, Trace, UnetConfig, WeightsError};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
 
-mod diffusion_fixtures;
-mod unet_fixture;
+use crate::diffusion_fixtures;
+use crate::unet_fixture;
 
 use unet_fixture::{meta, usizes};
 

@@ -1,6 +1,6 @@
 //! Library-level tests of the AVDC readers and of the pipeline's frame verification, codec choice and ingest.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use avdc_datasets::codec::{decode_rgb8, encode_jpeg, encode_png};
 use avdc_datasets::{Codec, Dataset, Frame, TextSource, VideoRecord};
@@ -11,7 +11,7 @@ use avdc_ingest::pipeline::{
 use avdc_ingest::source::{SourceReader, Unit};
 use image::RgbImage;
 
-mod bridge_common;
+use crate::bridge_common;
 use bridge_common::copy_tree;
 
 use avdc_testdata::data as shared_data;

@@ -1,7 +1,7 @@
 //! The random-init encoders' identities and the Arrow text-embedding cache, with the real CLIP and T5 tokenizers
 //! of the golden folder.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

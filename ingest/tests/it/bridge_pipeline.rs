@@ -1,6 +1,6 @@
 //! End to end: the bridge-sample folder through the ingest pipeline (auto-detected `bridge_raw` + `bridge_numpy`).
 
-mod bridge_common;
+use crate::bridge_common;
 
 use avdc_ingest::pipeline::{IngestConfig, ingest};
 use bridge_common::{rows, sample};

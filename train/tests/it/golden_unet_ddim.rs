@@ -14,8 +14,8 @@
 //! `w<w>_{init_noise,all,out}` for exactly those w. T comes from `unet_fixture::diffusion_config`.
 //! Tolerances (README): w = 0 abs 1e-4; w > 0 abs 1e-2 (ill-conditioned at t = 99).
 
-mod diffusion_fixtures;
-mod unet_fixture;
+use crate::diffusion_fixtures;
+use crate::unet_fixture;
 
 use avdc_train::diffusion::{DiffusionConfig, GaussianDiffusion, StoredNoise};
 use burn::tensor::Device;

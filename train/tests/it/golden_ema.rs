@@ -1,7 +1,7 @@
 //! Golden tests of the EMA against `$AVDC_GOLDEN_DIR/diffusion` (the real `ema_pytorch` 0.2.3 with
 //! AVDC's `EMA(beta=0.999, update_every=10)`, README there).
 
-mod diffusion_fixtures;
+use crate::diffusion_fixtures;
 
 use avdc_train::ema::{Ema, EmaAction, EmaConfig, EmaState};
 use burn::module::{Module, Param};

@@ -6,7 +6,7 @@
 // the `ffmpeg` feature on. Without the feature these tests are not compiled (never silently skipped).
 #![cfg(feature = "ffmpeg")]
 
-mod videos_support;
+use crate::videos_support;
 
 use std::path::Path;
 use std::process::Command;

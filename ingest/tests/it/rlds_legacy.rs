@@ -3,7 +3,7 @@
 //! view, `natural_language_instruction`, a nested action dict, a string `episode_id` at the top level and no
 //! `has_image` flags.
 
-mod rlds_common;
+use crate::rlds_common;
 
 use avdc_datasets::{Frame, TextSource};
 use avdc_ingest::rlds::RldsReader;

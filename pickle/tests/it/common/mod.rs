@@ -8,14 +8,14 @@ pub use avdc_testdata::{data, golden};
 
 /// The bridge-sample raw trajectory folder of `task/dated`, trajectory `n`.
 pub fn bridge_traj(task: &str, dated: &str, n: u32) -> PathBuf {
-    data(&format!(
+    data(format!(
         "bridge-sample/raw/bridge_data_v1/berkeley/toysink2_bww/{task}/{dated}/raw/traj_group0/traj{n}"
     ))
 }
 
 /// The bridge-sample numpy file of `task`, `split` = train | val.
 pub fn bridge_npy(task: &str, split: &str) -> PathBuf {
-    data(&format!(
+    data(format!(
         "bridge-sample/numpy/bridge_data_v1/berkeley/toysink2_bww/{task}/{split}/out.npy"
     ))
 }

@@ -1,7 +1,7 @@
 //! The CLIP tokenizer (`clip-tokenizer/tokenizer.json` through the `tokenizers` crate) against the golden ids of
 //! HF transformers 5.27.1 / tokenizers 0.23.3, cross-checked by the fixture against 4.34's fast tokenizer.
 
-mod common;
+use crate::common;
 
 use avdc_text::{Padding, TextTokenizer, TokenizerOptions};
 use common::*;

@@ -1,6 +1,6 @@
 //! AVDC Meta-World `action.pkl` files through `load_action_lists`.
 
-mod common;
+use crate::common;
 
 use avdc_pickle::load_action_lists;
 
@@ -40,7 +40,10 @@ fn metaworld_avdc_action_pkls_hold_one_full_episode() {
         checked += 1;
     }
     // One action.pkl per video row of the fixture's episodes.csv.
-    assert_eq!(checked, csv.lines().skip(1).filter(|l| !l.is_empty()).count());
+    assert_eq!(
+        checked,
+        csv.lines().skip(1).filter(|l| !l.is_empty()).count()
+    );
     assert!(checked > 0, "{}: no rows", root.display());
 }
 

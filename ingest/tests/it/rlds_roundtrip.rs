@@ -3,7 +3,7 @@
 //! train and val); our writer checked against the real records; and episodes built from real Bridge JPEGs
 //! written with our writer and read back.
 
-mod rlds_common;
+use crate::rlds_common;
 
 use std::collections::BTreeSet;
 

@@ -1,7 +1,7 @@
 //! Parity of `T5EncoderModel` with HF `T5EncoderModel` on the `t5-tiny` fixture (README: tolerance abs 1e-4 in
 //! f32; observed f32-vs-f64 1.1e-6, output |max| 3.77), and of the tokenizer with its golden ids.
 
-mod common;
+use crate::common;
 
 use avdc_text::weights::SafetensorsSource;
 use avdc_text::{Padding, T5Config, T5EncoderModel, TextTokenizer, TokenBatch, TokenizerOptions};

@@ -16,8 +16,8 @@
 //! Tolerances (README): model output abs 1e-4·max(1, max|want|); loss rel 1e-5; grads 1e-4 of
 //! max |grad|; Adam parameters abs 1e-6.
 
-mod diffusion_fixtures;
-mod unet_fixture;
+use crate::diffusion_fixtures;
+use crate::unet_fixture;
 
 use std::collections::BTreeMap;
 

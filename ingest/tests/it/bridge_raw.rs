@@ -1,6 +1,6 @@
 //! Reader `bridge_raw` on the bridge-sample raw trajectories, and its bad-input handling.
 
-mod bridge_common;
+use crate::bridge_common;
 
 use std::collections::{BTreeMap, BTreeSet};
 

@@ -1,7 +1,7 @@
 //! Golden tests of the diffusion schedule, the DDIM time pairs and the single-tensor operations
 //! against `$AVDC_GOLDEN_DIR/diffusion` (AVDC's own `GoalGaussianDiffusion`, see its README).
 
-mod diffusion_fixtures;
+use crate::diffusion_fixtures;
 
 use avdc_train::diffusion::{BUFFER_NAMES, GaussianDiffusion, ddim_time_pairs};
 use diffusion_fixtures::{

@@ -1,7 +1,7 @@
 //! Parity of `ClipTextModel` with HF `CLIPTextModel` on the `clip-tiny` fixture (README: tolerance abs 1e-4 in
 //! f32; observed f32-vs-f64 1.5e-6, output |max| 3.04).
 
-mod common;
+use crate::common;
 
 use avdc_text::weights::SafetensorsSource;
 use avdc_text::{ClipTextConfig, ClipTextModel, TextError, TokenBatch};

@@ -1,6 +1,6 @@
 //! Bad RLDS input: every failure is a reject naming the file and record (or view), and the rest is kept.
 
-mod rlds_common;
+use crate::rlds_common;
 
 use std::path::{Path, PathBuf};
 

@@ -1,7 +1,7 @@
 //! Reader `bridge_numpy` on the bridge-sample `out.npy` files (made by the real converter), cross-checked against
 //! the raw trajectories they were converted from (`episodes.csv`), and its bad-input handling.
 
-mod bridge_common;
+use crate::bridge_common;
 
 use std::collections::BTreeMap;
 

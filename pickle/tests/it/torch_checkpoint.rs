@@ -1,7 +1,7 @@
 //! The micro AVDC checkpoint `avdc-checkpoint/model-1.pt` (written by AVDC's own `Trainer.save`) against its
 //! README, `meta.json`, `outputs.safetensors` and the diffusion schedule golden file.
 
-mod common;
+use crate::common;
 
 use avdc_pickle::torch::TorchCheckpoint;
 use avdc_pickle::{TorchDtype, Value};
