@@ -130,7 +130,7 @@ fn metaworld_avdc_is_pixel_exact_and_counted() {
         "{}",
         bad.stderr
     );
-    // stats.json written by ingest agrees with `avdc-data stats` (polars).
+    // stats.json written by ingest agrees with what `avdc-data stats` prints.
     let written: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("stats.json")).unwrap()).unwrap();
     for k in [

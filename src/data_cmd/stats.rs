@@ -1,14 +1,12 @@
-//! `avdc-data stats DIR [--json]`: dataset counts, aggregated with polars over the row metadata.
+//! `avdc-data stats DIR [--json]`: dataset counts over the row metadata (frames are never read).
 //!
-//! Why polars: the same eager group-by code scales from the 11-video demo to 10^5-video datasets and is the
-//! base for richer reports (per-task frame histograms); frames are never read, only the metadata columns.
+//! One implementation of the counts: `avdc_datasets::stats_of`, the same code `avdc-ingest` uses to write
+//! `stats.json`, so the file and this command can never disagree. (An earlier polars-based second path
+//! computed the same numbers and cost the cold build ~40 crates.)
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use anyhow::Context;
 use avdc_datasets::Dataset;
-use polars::prelude::*;
 
 use crate::exit;
 
@@ -22,76 +20,25 @@ pub struct StatsArgs {
     pub json: bool,
 }
 
-fn counts(df: &DataFrame, key: &str) -> anyhow::Result<BTreeMap<String, u64>> {
-    let grouped = df.group_by([key])?.select(["video_id"]).count()?;
-    let keys = grouped.column(key)?.str()?;
-    let n = grouped.column("video_id_count")?.cast(&DataType::UInt64)?;
-    let n = n.u64()?;
-    let mut out = BTreeMap::new();
-    for i in 0..grouped.height() {
-        out.insert(
-            keys.get(i).unwrap_or_default().to_string(),
-            n.get(i).unwrap_or(0),
-        );
-    }
-    Ok(out)
-}
-
-/// The statistics of an open dataset as JSON:
-/// `{"videos","episodes","frames","tasks":{text: videos},"sources","cameras","resolutions","min_frames",
-/// "max_frames","mean_frames","shards","bytes","rejects"}`.
+/// The statistics of an open dataset as JSON: the fields of `avdc_datasets::manifest::Stats`
+/// (`videos`, `episodes`, `frames`, `tasks`, `sources`, `cameras`, `resolutions`, `codecs`, `min_frames`,
+/// `max_frames`, `with_actions`, `with_states`, `rejects`, `bytes`) plus `mean_frames` and `shards`.
 pub fn compute(ds: &Dataset) -> anyhow::Result<serde_json::Value> {
-    let m = ds.metas();
-    let s = |name: &str, f: &dyn Fn(&avdc_datasets::VideoMeta) -> String| {
-        Column::new(name.into(), m.iter().map(f).collect::<Vec<String>>())
-    };
-    let df = DataFrame::new_infer_height(vec![
-        s("video_id", &|v| v.video_id.clone()),
-        s("episode_id", &|v| v.episode_id.clone()),
-        s("task", &|v| v.task.clone()),
-        s("source", &|v| v.source.clone()),
-        s("camera", &|v| v.camera.clone()),
-        s("resolution", &|v| format!("{}x{}", v.width, v.height)),
-        Column::new(
-            "num_frames".into(),
-            m.iter().map(|v| v.num_frames as u64).collect::<Vec<u64>>(),
-        ),
-    ])?;
-    let frames_col = df.column("num_frames")?.as_materialized_series().clone();
-    let frames: u64 = if df.height() == 0 {
-        0
+    let st = ds.stats();
+    let mean = if st.videos == 0 {
+        0.0
     } else {
-        frames_col.sum::<u64>()?
+        st.frames as f64 / st.videos as f64
     };
-    let episodes = if df.height() == 0 {
-        0
-    } else {
-        df.column("episode_id")?.n_unique()?
-    };
-    let min = frames_col.u64()?.min().unwrap_or(0);
-    let max = frames_col.u64()?.max().unwrap_or(0);
-    let manifest = ds.manifest();
-    Ok(serde_json::json!({
-        "videos": df.height(),
-        "episodes": episodes,
-        "frames": frames,
-        "tasks": counts(&df, "task")?,
-        "sources": counts(&df, "source")?,
-        "cameras": counts(&df, "camera")?,
-        "resolutions": counts(&df, "resolution")?,
-        "min_frames": min,
-        "max_frames": max,
-        "mean_frames": if df.height() == 0 { 0.0 } else { frames as f64 / df.height() as f64 },
-        "shards": manifest.shards.len(),
-        "bytes": manifest.shards.iter().map(|s| s.bytes).sum::<u64>(),
-        "rejects": manifest.rejects.len(),
-    }))
+    let mut v = serde_json::to_value(&st)?;
+    v["mean_frames"] = serde_json::json!(mean);
+    v["shards"] = serde_json::json!(ds.manifest().shards.len());
+    Ok(v)
 }
 
 /// Runs the subcommand.
 pub fn run(args: &StatsArgs) -> anyhow::Result<i32> {
-    let ds =
-        Dataset::open(&args.dir).with_context(|| format!("open dataset {}", args.dir.display()))?;
+    let ds = super::open(&args.dir)?;
     let st = compute(&ds)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&st)?);
