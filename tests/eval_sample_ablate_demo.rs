@@ -1,5 +1,5 @@
 //! End-to-end tests of `avdc-eval`, `avdc-sample`, `avdc-ablate first-frame` and `avdc-demo` as processes
-//! (issue 8), on the bundled Meta-World videos ingested by the real `avdc-ingest` and a tiny `--set` variant of
+//! on the bundled Meta-World videos ingested by the real `avdc-ingest` and a tiny `--set` variant of
 //! `configs/tiny-cpu.toml` (16×16, T = 4). Outputs are checked for content: JSON keys and ranges, determinism,
 //! GIF frame counts and sizes, the ablation's CSV rows, PNG colours and SVG polylines, and that the demo learns.
 

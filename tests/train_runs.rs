@@ -1,7 +1,7 @@
 //! End-to-end tests of `avdc-train` / `avdc-finetune` as processes, on the bundled Meta-World videos ingested by
 //! the real `avdc-ingest` and a tiny `--set` variant of `configs/tiny-cpu.toml` (16×16, T = 4, batch 2).
 //!
-//! What is proved (issue 7): exact resume (bit-identical model / EMA / Adam files and deterministic metrics
+//! What is proved: exact resume (bit-identical model / EMA / Adam files and deterministic metrics
 //! columns), crash safety (an abort in the middle of a checkpoint write, a `kill -9` loop), the run lock
 //! (exit 3 naming the holder's pid), SIGTERM checkpointing at a step boundary, `--resume` semantics
 //! (start-if-missing, refusing a changed shape key, finished runs, `--time-budget`), NaN stops, fine-tuning
@@ -346,11 +346,7 @@ fn resume_rules_nan_and_finetune() {
 fn resume_refuses_other_videos_and_a_changed_text_encoder() {
     let tmp = tempfile::tempdir().unwrap();
     let tokenizer = tmp.path().join("tokenizer.json");
-    std::fs::copy(
-        root().join("data/clip-tokenizer/tokenizer.json"),
-        &tokenizer,
-    )
-    .unwrap();
+    std::fs::copy(golden("clip-tokenizer/tokenizer.json"), &tokenizer).unwrap();
     let r = tmp.path().join("run");
     let tok = format!("text.tokenizer={}", p(&tokenizer));
     expect_code(
@@ -366,7 +362,7 @@ fn resume_refuses_other_videos_and_a_changed_text_encoder() {
     // Other videos: the bundled ones at another size (same ids, other frame sizes).
     let other = tmp.path().join("other");
     let o = ingest_support::ingest(
-        &root().join("data/metaworld-avdc-dense"),
+        &avdc_testdata::data("metaworld-avdc-dense"),
         &other,
         &["--resize", "32x32", "--codec", "raw"],
     );

@@ -1,6 +1,6 @@
 //! The training dataloader: shards in, `(x, x_cond, task)` batches out, deterministic, resumable, rank-split.
 //!
-//! Why this shape: AVDC's loaders (`../shared/spec/avdc-reference.md` §2) decode PNGs with PIL inside torch
+//! Why this shape: AVDC's loaders (`docs/reference.md#data`) decode PNGs with PIL inside torch
 //! `DataLoader` workers, draw their randomness from a per-worker global RNG and cannot resume. Here
 //!
 //! - [`plan`] decides *what* every sample is — a pure function of `(seed, epoch, position)` (shuffle, sampler

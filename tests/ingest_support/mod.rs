@@ -4,18 +4,29 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// `$AVDC_SHARED_DATA` or `../shared/data` beside the workspace; a missing fixture fails naming the path.
-pub fn shared_data(name: &str) -> PathBuf {
-    let base = std::env::var_os("AVDC_SHARED_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
-    let p = base.join(name);
-    assert!(
-        p.exists(),
-        "fixture missing: {} (set AVDC_SHARED_DATA)",
-        p.display()
-    );
-    p
+/// A demonstrations fixture (`testdata/data/<name>` unless `AVDC_SHARED_DATA` is set); a missing one fails
+/// naming the path.
+pub use avdc_testdata::data as shared_data;
+
+/// The rows of a fixture's `episodes.csv` (header names -> values; the fixtures' CSVs quote nothing).
+pub fn csv_rows(path: &Path) -> Vec<std::collections::BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<String> = lines
+        .next()
+        .unwrap_or_else(|| panic!("{}: empty", path.display()))
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(str::to_owned))
+                .collect()
+        })
+        .collect()
 }
 
 /// Output of one binary run.

@@ -13,24 +13,9 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-/// `$AVDC_GOLDEN_DIR` or `<workspace>/../shared/golden`.
-pub fn golden_dir() -> PathBuf {
-    match std::env::var_os("AVDC_GOLDEN_DIR") {
-        Some(d) => PathBuf::from(d),
-        None => root().join("../shared/golden"),
-    }
-}
-
-/// A golden fixture file; panics naming the path if it is missing (never skips).
-pub fn golden(rel: &str) -> PathBuf {
-    let p = golden_dir().join(rel);
-    assert!(
-        p.is_file(),
-        "golden fixture missing: {} (set AVDC_GOLDEN_DIR)",
-        p.display()
-    );
-    p
-}
+/// A golden fixture (`testdata/golden/<rel>` unless `AVDC_GOLDEN_DIR` is set); panics naming the path if it is
+/// missing (never skips).
+pub use avdc_testdata::golden;
 
 /// The tiny-cpu preset.
 pub fn tiny_preset() -> PathBuf {
@@ -73,7 +58,7 @@ static DATASET: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
 pub fn dataset() -> PathBuf {
     DATASET
         .get_or_init(|| {
-            let src = root().join("data/metaworld-avdc-dense");
+            let src = avdc_testdata::data("metaworld-avdc-dense");
             assert!(src.is_dir(), "bundled data missing: {}", src.display());
             let dir = tempfile::tempdir().unwrap();
             let out = dir.path().join("ds");

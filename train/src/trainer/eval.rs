@@ -1,6 +1,6 @@
 //! `avdc-eval`: the paper's appendix-E metric — mean squared error between the ground-truth last frame and the
 //! synthesized last frame, in [0, 1] pixel units, over N generated videos, with its standard error and per-task
-//! means (the original code has no metric at all, spec §7).
+//! means (the original code has no metric at all, `docs/reference.md#evaluation`).
 //!
 //! Clips: N clips of the held-out videos (see [`super::data`]): when `--data` is the run's training dataset its
 //! held-out split is used (all videos, with a note in the report, when the run holds none out); any other dataset

@@ -1,6 +1,7 @@
 //! The trainer: configs, the training loop, checkpoints, milestones and video generation.
 //!
-//! Spec §6 (AVDC's `Trainer`, goal_diffusion.py:696-953) for the constants; the parts the original lacks —
+//! `docs/reference.md#trainer` (AVDC's `Trainer`, goal_diffusion.py:696-953) for the constants; the parts the
+//! original lacks —
 //! exact resume (RNG and data position), atomic checkpoints, a run lock, time budgets, signal handling, a
 //! held-out split — are documented where they live.
 

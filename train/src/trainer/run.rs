@@ -4,7 +4,8 @@
 //! model, EMA and optimizer, restore the newest valid checkpoint, then loop over steps, logging, sampling and
 //! checkpointing at fixed intervals. The loop stops at `train.steps` (the run is finished), at `--max-steps`, at
 //! the `--time-budget`, or at SIGTERM/SIGINT — always at a step boundary and after a checkpoint, so the next
-//! `--resume` continues at exactly the same step, batch and random draw (spec §6 gaps: the original resumes
+//! `--resume` continues at exactly the same step, batch and random draw (`docs/reference.md#resume`: the original
+//! resumes
 //! neither RNG nor data position, writes checkpoints in place and has no lock).
 
 use std::path::{Path, PathBuf};
