@@ -1,7 +1,7 @@
 //! End-to-end: every bad input the AVDC readers and the pipeline handle gets a reject naming the file, the rest
 //! of the input is ingested, and the exit code says so; `--strict`, usage errors, locks and escaping names.
 
-mod ingest_support;
+use crate::ingest_support;
 
 use std::path::{Path, PathBuf};
 

@@ -3,7 +3,7 @@
 //! `configs/tiny-cpu.toml` (16×16, T = 4). Outputs are checked for content: JSON keys and ranges, determinism,
 //! GIF frame counts and sizes, the ablation's CSV rows, PNG colours and SVG polylines, and that the demo learns.
 
-mod train_support;
+use crate::train_support;
 
 use std::path::Path;
 

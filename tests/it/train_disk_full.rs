@@ -5,7 +5,7 @@
 //! "Full" is a real write failure, not a mock: the child runs under `ulimit -f` (RLIMIT_FSIZE) with SIGXFSZ
 //! ignored, so any write that would grow a file past the limit fails with EFBIG, as a full disk fails with ENOSPC.
 
-mod train_support;
+use crate::train_support;
 
 use std::path::Path;
 use std::process::Command;

@@ -11,7 +11,7 @@
 //! Tolerance: abs 1e-4, or 1e-4 relative to max |reference| when that exceeds 1 (the f32-port tolerance of
 //! `unet-tiny/README.md`; this README gives none). Parameters and Adam moments must be bit-equal (a copy).
 
-mod train_support;
+use crate::train_support;
 
 use std::path::Path;
 

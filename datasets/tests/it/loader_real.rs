@@ -1,7 +1,7 @@
 //! The Meta-World preset on real data: `testdata/data/metaworld-avdc-dense` (11 videos, 290 frames of 320x240
 //! PNG; `AVDC_SHARED_DATA` overrides the folder), written into `png` and `raw` shards.
 
-mod loader_support;
+use crate::loader_support;
 
 use std::sync::Arc;
 

@@ -1,6 +1,6 @@
 //! Resumption from a saved cursor and the rank split, on synthetic shards.
 
-mod loader_support;
+use crate::loader_support;
 
 use std::collections::BTreeSet;
 use std::sync::Arc;

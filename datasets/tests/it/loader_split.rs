@@ -1,6 +1,6 @@
 //! Loader restricted to a subset of videos (training / held-out splits) and deterministic evaluation clips.
 
-mod loader_support;
+use crate::loader_support;
 
 use std::sync::Arc;
 

@@ -7,8 +7,8 @@
 //! (start-if-missing, refusing a changed shape key, finished runs, `--time-budget`), NaN stops, fine-tuning
 //! provenance, and the `describe` parameter counts of the paper presets.
 
-mod ingest_support;
-mod train_support;
+use crate::ingest_support;
+use crate::train_support;
 
 use std::path::Path;
 use std::process::Stdio;

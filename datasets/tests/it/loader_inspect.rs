@@ -1,6 +1,6 @@
 //! `avdc-data sample`'s library side: the printed clips are the loader's, and the strips show its pixels.
 
-mod loader_support;
+use crate::loader_support;
 
 use std::sync::Arc;
 

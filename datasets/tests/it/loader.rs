@@ -1,6 +1,6 @@
 //! The dataloader on synthetic shards: tensor layout, clip-consistent crops, codecs, determinism and errors.
 
-mod loader_support;
+use crate::loader_support;
 
 use std::sync::Arc;
 

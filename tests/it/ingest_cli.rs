@@ -1,6 +1,6 @@
 //! End-to-end: `avdc-ingest` and `avdc-data` on the real sample data, run as binaries in temporary folders.
 
-mod ingest_support;
+use crate::ingest_support;
 
 use std::path::Path;
 
@@ -109,7 +109,10 @@ fn metaworld_avdc_is_pixel_exact_and_counted() {
         m
     };
     let episodes = count(&|r| format!("{}/{}", r["task"], r["seed"]));
-    let frames: usize = rows.iter().map(|r| r["frames"].parse::<usize>().unwrap()).sum();
+    let frames: usize = rows
+        .iter()
+        .map(|r| r["frames"].parse::<usize>().unwrap())
+        .sum();
     assert_eq!(stats["videos"], rows.len());
     assert_eq!(stats["episodes"], episodes.len());
     assert_eq!(stats["frames"], frames);
@@ -117,7 +120,10 @@ fn metaworld_avdc_is_pixel_exact_and_counted() {
         stats["tasks"],
         serde_json::json!(count(&|r| r["task"].replace('-', " ")))
     );
-    assert_eq!(stats["cameras"], serde_json::json!(count(&|r| r["camera"].clone())));
+    assert_eq!(
+        stats["cameras"],
+        serde_json::json!(count(&|r| r["camera"].clone()))
+    );
     // An unknown loader preset for `avdc-data bench` is a usage error (exit 2) naming the flag and the choices.
     let bad = run(
         DATA,
@@ -273,8 +279,14 @@ fn shard_of_parts_merge_into_the_whole() {
         assert_eq!(r.code, 0, "{}", r.stderr);
         parts.push(p);
     }
+    // The parts share the fixture's videos (one per episodes.csv row) out evenly.
     let sizes: Vec<usize> = parts.iter().map(|p| list(p).len()).collect();
-    assert_eq!(sizes, vec![22, 22, 22]);
+    let videos = csv_rows(&input.join("episodes.csv")).len();
+    assert_eq!(sizes.iter().sum::<usize>(), videos, "{sizes:?}");
+    assert!(
+        sizes.iter().max().unwrap() - sizes.iter().min().unwrap() <= 1,
+        "{sizes:?}"
+    );
     // Parts given out of order are put back in part order.
     let merged = tmp.path().join("merged");
     let r = run(
@@ -310,12 +322,19 @@ fn resume_after_interruption_gives_the_same_bytes() {
     let input = shared_data("metaworld-avdc");
     let tmp = tempfile::tempdir().unwrap();
     let full = tmp.path().join("full");
-    assert_eq!(ingest(&input, &full, &["--shard-size", "2M"]).code, 0);
+    assert_eq!(ingest(&input, &full, &["--shard-size", "1M"]).code, 0);
+    // Interrupt after half of the shards the whole run writes.
+    let shards = files(&full)
+        .keys()
+        .filter(|k| k.ends_with(".arrow"))
+        .count();
+    assert!(shards >= 2, "{shards} shards: too few to interrupt between");
+    let stop = (shards / 2).to_string();
     let part = tmp.path().join("part");
     let r = ingest(
         &input,
         &part,
-        &["--shard-size", "2M", "--stop-after-shards", "3"],
+        &["--shard-size", "1M", "--stop-after-shards", &stop],
     );
     assert_eq!(r.code, 1, "{}", r.stderr);
     assert!(!part.join("manifest.json").exists());
@@ -325,9 +344,13 @@ fn resume_after_interruption_gives_the_same_bytes() {
         "an unfinished folder must not open"
     );
     // A half-written shard left by a kill: never taken for a shard, removed by --resume.
-    std::fs::write(part.join("shard-00003.arrow.tmp"), b"ARROW1 half").unwrap();
+    std::fs::write(
+        part.join(format!("shard-{stop:0>5}.arrow.tmp")),
+        b"ARROW1 half",
+    )
+    .unwrap();
     // Without --resume the folder is refused.
-    assert_eq!(ingest(&input, &part, &["--shard-size", "2M"]).code, 1);
+    assert_eq!(ingest(&input, &part, &["--shard-size", "1M"]).code, 1);
     // A different configuration is refused.
     assert_eq!(
         ingest(&input, &part, &["--shard-size", "3M", "--resume"]).code,
@@ -336,7 +359,7 @@ fn resume_after_interruption_gives_the_same_bytes() {
     let r = ingest(
         &input,
         &part,
-        &["--shard-size", "2M", "--resume", "--jobs", "2"],
+        &["--shard-size", "1M", "--resume", "--jobs", "2"],
     );
     assert_eq!(r.code, 0, "{}", r.stderr);
     let (a, b) = (files(&full), files(&part));
