@@ -147,8 +147,8 @@ fn bench(args: &BenchArgs) -> anyhow::Result<()> {
         "ingest --resize 128x128 --codec raw --jobs 1",
         "ingest --resize 128x128 --codec raw --jobs 2",
     ];
-    // Rounds of all seven, so each ratio compares runs made moments apart (this VM's speed drifts by tens of
-    // percent over seconds); the ratios are reported as the median over rounds next to best-of-all-rounds.
+    // Rounds of all seven, so each ratio compares runs made moments apart (a shared VM's speed drifts over
+    // seconds: docs/benchmarks.md); the ratios are reported as the median over rounds next to best-of-all-rounds.
     let mut secs: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
     let mut frames = [0u64; 7];
     for _ in 0..r.max(1) {

@@ -182,8 +182,9 @@ pub fn decode_rgb8(bytes: &[u8]) -> Result<RgbImage, CodecError> {
 /// Checks that PNG/JPEG bytes decode, without keeping the pixels.
 ///
 /// Why not [`decode_rgb8`]: ingest verifies every source frame it stores as it is, and a fresh image per frame
-/// (allocated, zeroed, page-faulted and freed: 230 KB for a 320×240 frame) cost about 5% of a passthrough
-/// ingest, more with two threads, whose frees unmap pages under each other. A PNG decodes here with the png
+/// (allocated, zeroed, page-faulted and freed: 230 KB for a 320×240 frame) was a measurable share of a
+/// passthrough ingest, more with two threads, whose frees unmap pages under each other (measurements:
+/// docs/benchmarks.md#history-ingest). A PNG decodes here with the png
 /// decoder `image` itself uses, with the same checks (chunk CRCs, the zlib stream and its Adler-32, row filters,
 /// the data length), into a buffer each thread keeps. JPEG goes through [`decode_rgb8`], which decodes it whole in
 /// strict mode (a truncated or garbled JPEG is an error).

@@ -189,14 +189,14 @@ impl ShardSink {
     }
 
     /// Every [`SYNC_STEP`] bytes handed to the kernel, asks the background thread to flush the file to disk
-    /// (`fdatasync`), so the fsync at close only has the last piece left to wait for. Why: on this project's VMs
-    /// a flush costs about 1.3 ms per MB written since the previous flush, however long ago the kernel wrote the
-    /// pages (the host's cache is what gets flushed; `sync_file_range` did not shorten it). The 17 MB Meta-World
-    /// dense shard waited 20–25 ms in its final fsync with both CPUs idle, a tenth of the ingest and all serial.
-    /// Why pieces of a write: the Arrow writer hands over a whole record batch (a video, ~1.6 MB of Meta-World
-    /// frames) in one write; asked for only after it, the flush at close still covered the last video and took
-    /// ~4 ms; with pieces, `strace -T` of a passthrough `--jobs 2` ingest shows the last background flush
-    /// ending ~1 ms after the last write and the fsync at close taking ~1 ms.
+    /// (`fdatasync`), so the fsync at close only has the last piece left to wait for. Why: a flush costs time in
+    /// proportion to the bytes written since the previous flush, however long ago the kernel wrote the pages (on
+    /// a VM the host's cache is what gets flushed; `sync_file_range` did not shorten it), so a single flush at
+    /// close was a serial wait with both CPUs idle.
+    /// Why pieces of a write: the Arrow writer hands over a whole record batch (a video of Meta-World frames) in
+    /// one write; asked for only after it, the flush at close still covered the last video. With pieces the
+    /// last background flush ends just after the last write and the fsync at close has little left
+    /// (measurements: docs/benchmarks.md#history-ingest).
     fn request_sync(&mut self) {
         let handed = self.bytes - self.inner.buffer().len() as u64;
         if handed < self.flushed_to + SYNC_STEP {

@@ -447,7 +447,7 @@ fn train_on(ds: &Path, run_dir: &Path, extra: &[&str]) -> Vec<String> {
 }
 
 /// `avdc-data verify` checks every shard: each kind of damage alone exits 4 naming the shard (truncated,
-/// deleted and footer-corrupt shards used to stop it with exit 1), all four at once are each reported in one
+/// deleted and footer-corrupt shards included, none stops it with exit 1), all four at once are each reported in one
 /// run, the good shards are not, and verify writes nothing. `list`, `stats` and `export` on a dataset whose
 /// shard does not open fail naming it and pointing at `avdc-data verify`, and export leaves no output.
 #[test]

@@ -524,7 +524,7 @@ mod tests {
     }
 
     /// `fps` must be a positive number and `chunks_size` a whole number ≥ 1; each bad value is an error naming
-    /// meta/info.json and the key (these used to pass: a string fps was dropped, chunks_size 0 became 1).
+    /// meta/info.json and the key (a string fps is not dropped, chunks_size 0 is not taken as 1).
     #[test]
     fn fps_and_chunks_size_are_validated() {
         let src = avdc_testdata::data("lerobot-v21-sample").join("meta");

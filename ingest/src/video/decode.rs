@@ -30,7 +30,8 @@ pub const QUEUE_FRAMES: usize = 8;
 
 /// Capacity asked for the pipe ffmpeg writes frames into (Linux; the default is 64 KiB, and 1 MiB is the
 /// unprivileged limit `/proc/sys/fs/pipe-max-size` ships with). A 1080p RGB frame is 6 MB, so with the default
-/// every frame costs ~95 wake-ups of each side; the larger pipe cut the time to stream a 1080p video by 15–35 %.
+/// every frame costs ~95 wake-ups of each side; the larger pipe streams a 1080p video faster (measurements:
+/// docs/benchmarks.md#history-ingest).
 pub const PIPE_BYTES: usize = 1 << 20;
 
 /// Half-width of the timestamp tolerance used for clip windows (LeRobot's `tolerance_s` is 1e-4).

@@ -1,8 +1,9 @@
 //! SiLU, `x·σ(x)`, and its derivative in one pass over a slice.
 //!
 //! Why: burn's generic `silu` runs `exp` through libm one element at a time, with a temporary
-//! tensor per step (sigmoid, then the product) and the same again in the backward pass; on the
-//! tiny preset it was an eighth of a sampling step. Here `exp` is a branch-free polynomial the
+//! tensor per step (sigmoid, then the product) and the same again in the backward pass, a sizeable
+//! share of a sampling step on the tiny preset (measurements:
+//! docs/benchmarks.md#history-the-model-on-the-cpu). Here `exp` is a branch-free polynomial the
 //! compiler vectorises, accurate to about 1 ulp (test against `f32::exp` below), far inside
 //! the golden tolerance of 1e-4.
 
@@ -29,7 +30,8 @@ pub fn exp(x: f32) -> f32 {
     p = p * r + 1.0;
     // 2^n: n ∈ [-126, 128]; for n = 128 split the scale to stay finite. Wrapping integer ops: the clamp
     // bounds n, and an overflow check's branch would keep the loops over this function from vectorising
-    // in the dev profile (checks on), where tests and the demo run: 10 ns an element instead of ~1.
+    // in the dev profile (checks on), where tests and the demo run (measurements:
+    // docs/benchmarks.md#history-the-model-on-the-cpu).
     // n read from t's mantissa (t = 1.5·2^23 + n lies in [2^23, 2^24), one unit per integer), not by
     // a float-to-int cast, whose saturation fix-ups also kept the loop scalar.
     let ni = (t.to_bits() as i32).wrapping_sub(ROUND.to_bits() as i32);

@@ -69,9 +69,9 @@ pub fn step_transposed(
         p.len()
     );
     // Tiles of TI rows by TJ columns: the gradient's tile is transposed into a buffer, then stepped
-    // row by row with the contiguous [`step`]. Measured on 2048×2048 (dev profile), per element:
-    // element by element with a strided read 8 ns; 32×32 tiles 7 ns (too many row streams and pages
-    // at once); 8×256 6 ns; 4×512 5 ns; the contiguous step 2.4 ns.
+    // row by row with the contiguous [`step`]. Flat 4×512 tiles beat a strided element-by-element
+    // read and squarer tiles (32×32 keeps too many row streams and pages open at once); measurements:
+    // docs/benchmarks.md#other-one-off-figures.
     const TI: usize = 4;
     const TJ: usize = 512;
     let mut buf = [0.0f32; TI * TJ];

@@ -2,8 +2,9 @@
 //!
 //! Why not burn-flex's `conv3d`: AVDC's conv is a per-frame k×k conv then a per-pixel temporal conv
 //! (see `model/conv.rs`). Expressed through burn's generic ops, each of them pays layout copies
-//! (permutes, padding, strided packing) on every call and again in the backward pass; measured on
-//! the tiny preset those copies cost more than the arithmetic. Here each stage is an im2col (or
+//! (permutes, padding, strided packing) on every call and again in the backward pass; on the tiny
+//! preset those copies cost more than the arithmetic (measurements:
+//! docs/benchmarks.md#history-the-model-on-the-cpu). Here each stage is an im2col (or
 //! none), built one cache-sized column block at a time ([`Blocking`]), plus large gemm calls on
 //! contiguous `[B, C, F, H, W]` memory, and the backward pass is the exact adjoint of the same index
 //! map.
@@ -225,9 +226,8 @@ fn valid_range(n_out: usize, n_in: usize, s: usize, d: usize, p: usize) -> (usiz
 ///
 /// Why blocks: the matrix of a whole batch item (9·Ci·F·H·W floats; 106 MB for one of the bridge preset's
 /// 160-channel convs) went out to memory and came back for gemm. Built and multiplied one block at a time it
-/// is still in cache when gemm reads it: the tiny preset's 32-channel convs ran 2.5–3× faster (forward
-/// 13.2 → 5.3 ms, backward 20.9 → 10.5 ms) and the bridge preset's 160-channel ones 1.2–1.7×
-/// (`conv_kernels` example).
+/// is still in cache when gemm reads it, and the tiny and bridge presets' convs ran faster forward and
+/// backward (`conv_kernels` example; measurements: docs/benchmarks.md#history-the-model-on-the-cpu).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Blocking {
     /// Target size of one block's matrix in bytes (about the L2 cache).
@@ -240,7 +240,8 @@ pub struct Blocking {
 }
 
 impl Blocking {
-    /// The blocking every caller uses (measured on the tiny and bridge presets' shapes).
+    /// The blocking every caller uses (chosen on the tiny and bridge presets' shapes with the `conv_kernels`
+    /// example).
     pub const DEFAULT: Blocking = Blocking {
         bytes: 1 << 20,
         min_cols: 256,
@@ -347,8 +348,9 @@ fn im2col_block(sh: &SpatialShape, xb: &[f32], (g0, g1): (usize, usize), cols: &
 /// Why not row by row: with stride 1 the valid rows of `out` are one contiguous run of `plane` shifted by
 /// `(dy − p)·W + (dx − p)`; the only elements that run gets wrong are the ones that wrap into the next or
 /// previous row, which are exactly the out-of-range columns, zeroed afterwards. One copy per plane instead of
-/// one per row: on the tiny preset's 32-pixel rows the per-row copies and their index checks cost 6.5% of
-/// the instructions of a training step's forward (callgrind, batch 1: 2.021 G → 1.890 G).
+/// one per row: on the tiny preset's 32-pixel rows the per-row copies and their index checks were a visible
+/// share of the instructions of a training step's forward (callgrind; measurements:
+/// docs/benchmarks.md#history-the-model-on-the-cpu).
 #[allow(clippy::too_many_arguments)]
 fn shifted_rows(
     plane: &[f32],

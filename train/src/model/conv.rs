@@ -129,8 +129,8 @@ impl TemporalConv {
     ///
     /// Computed as one matmul `Y = W_all·x` with `W_all[k·C + o, i] = W[o, i, k]` over all
     /// `F·H·W` positions, then `out[f] = Σ_k Y_k[f + k − k//2]` (out-of-range frames are the zero
-    /// padding). Same result as a (k,1,1) conv3d (unit test below); on flex it measured 5.6 ms vs
-    /// 12 ms (32 ch, 7×32×32) in one run, on par in others — the 2-core test machine was loaded.
+    /// padding). Same result as a (k,1,1) conv3d (unit test below), and on flex at least as fast
+    /// (measurements: docs/benchmarks.md#history-the-model-on-the-cpu).
     fn forward(&self, x: Tensor<5>, k: usize) -> Tensor<5> {
         let [b, c, f, h, w] = x.dims();
         let p = k / 2;

@@ -2,8 +2,9 @@
 //!
 //! Why a cache: a sampler calls the network 10–100 times with the same tokens (and, with
 //! classifier-free guidance, the same zeroed tokens). The Perceiver + projection + mean part of
-//! the forward pass depends on the tokens only; on the tiny preset it is about an eighth of a
-//! forward pass. [`CachedText`] computes it once per distinct token tensor and reuses it — the
+//! the forward pass depends on the tokens only, and on the tiny preset it is a sizeable part of a
+//! forward pass (measurements: docs/benchmarks.md#history-the-model-on-the-cpu). [`CachedText`]
+//! computes it once per distinct token tensor and reuses it — the
 //! same operations on the same inputs, so the samples are bit-identical to the uncached ones.
 
 use std::cell::RefCell;
