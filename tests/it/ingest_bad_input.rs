@@ -273,8 +273,51 @@ fn an_ingest_that_finds_nothing_fails_and_leaves_the_folder_reusable() {
         r.stderr
     );
     assert_eq!(leftovers(&out), (vec![], false));
+    // Each failed run took back the --out folder it made (no lock, nothing to clean up by hand).
+    assert!(!out.exists(), "{} was left behind", out.display());
 
-    // The folder is reusable as it is: the right input into the same --out succeeds.
+    // A 0-byte tfrecord as the only input: a reject naming the file, exit 4, no dataset.
+    let rlds = tmp.path().join("rlds/bridge_dataset/1.0.0");
+    copy_tree(
+        &shared_data("bridge-rlds-sample").join("bridge_dataset/1.0.0"),
+        &rlds,
+    );
+    let shard = rlds.join("bridge_dataset-train.tfrecord-00000-of-00001");
+    std::fs::write(&shard, b"").unwrap();
+    let r = ingest(&rlds, &out, &[]);
+    assert_eq!(r.code, 4, "{}", r.stderr);
+    assert!(
+        r.stderr
+            .contains("bridge_dataset-train.tfrecord-00000-of-00001")
+            && r.stderr.contains("no videos were written"),
+        "{}",
+        r.stderr
+    );
+    assert!(!out.exists(), "{} was left behind", out.display());
+
+    // A folder that holds something avdc-ingest did not write is refused, and no lock is created in it.
+    let foreign = tmp.path().join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("notes.txt"), b"mine").unwrap();
+    let r = ingest(&root, &foreign, &[]);
+    assert_eq!(r.code, 1, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("notes.txt") && r.stderr.contains("did not write"),
+        "{}",
+        r.stderr
+    );
+    let names: Vec<_> = std::fs::read_dir(&foreign)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, ["notes.txt"], "only the user's file is there");
+
+    // An empty folder the user made stays, empty, after a failed run, and is reusable as it is: the right
+    // input into the same --out succeeds.
+    std::fs::create_dir_all(&out).unwrap();
+    let r = ingest(&root, &out, &["--format", "bridge_raw"]);
+    assert_eq!(r.code, 1, "{}", r.stderr);
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 0);
     let r = ingest(&root, &out, &[]);
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert_eq!(manifest(&out).videos, seq_count(&root));
@@ -501,6 +544,32 @@ fn links_that_lead_outside_the_input_are_not_followed() {
         list(&out)
             .iter()
             .all(|v| v["task"].as_str() != Some("assembly"))
+    );
+}
+
+#[test]
+fn a_bridge_frame_linked_outside_the_input_is_not_followed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frame = format!("{BRIDGE_TRAJ}/images0/im_3.jpg");
+    // A valid JPEG outside the input: followed, the view would be stored with a frame from elsewhere.
+    let outside = tmp.path().join("outside.jpg");
+    std::fs::copy(
+        shared_data("bridge-sample").join("raw").join(&frame),
+        &outside,
+    )
+    .unwrap();
+    let c = Corpus::of("bridge-sample", "raw", tmp.path()).symlink(&frame, &outside);
+    let out = tmp.path().join("ds");
+    let r = ingest(&c.root, &out, &[]);
+    assert_eq!(r.code, 4, "{}", r.stderr);
+    let m = manifest(&out);
+    let why = reject_for(&m.rejects, &frame);
+    assert!(why.contains("outside the input folder"), "{why}");
+    assert!(
+        list(&out)
+            .iter()
+            .all(|v| v["video_id"].as_str() != Some(&format!("{BRIDGE_TRAJ}/images0"))),
+        "the view with the linked frame is not stored"
     );
 }
 

@@ -34,7 +34,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize};
 use std::sync::{Condvar, Mutex};
 
-use avdc_datasets::manifest::{MANIFEST_FILE, Manifest, PartInfo, is_plain_file_name};
+use avdc_datasets::manifest::{
+    CARD_FILE, MANIFEST_FILE, Manifest, PartInfo, STATS_FILE, is_plain_file_name,
+};
 use avdc_datasets::shard::{
     DEFAULT_SHARD_BYTES, SHARD_SUFFIX, ShardReader, ShardWriter, ShardWriterOptions, TMP_SUFFIX,
     VideoMeta, file_sha256, stats_of,
@@ -408,8 +410,37 @@ enum OutState {
 }
 
 /// Prepares the output folder: lock, refuse foreign states, and say what is there.
-fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState), IngestError> {
+fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState, bool), IngestError> {
     let out = &cfg.out;
+    let created = !out.exists();
+    // A folder holding anything avdc-ingest does not write is not ours: refuse it before creating a lock there.
+    if !created {
+        let written_by_us = |n: &str| {
+            n.ends_with(SHARD_SUFFIX)
+                || n.ends_with(".tmp")
+                || [
+                    LOCK_FILE,
+                    PROGRESS_FILE,
+                    MANIFEST_FILE,
+                    STATS_FILE,
+                    CARD_FILE,
+                ]
+                .contains(&n)
+        };
+        let entries = fs::read_dir(out).map_err(io_err(out))?;
+        if let Some(n) = entries
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .find(|n| !written_by_us(n))
+        {
+            return Err(IngestError::Output {
+                path: out.clone(),
+                reason: format!(
+                    "holds `{n}`, which avdc-ingest did not write; use an empty or new folder for --out"
+                ),
+            });
+        }
+    }
     fs::create_dir_all(out).map_err(io_err(out))?;
     let lock_path = out.join(LOCK_FILE);
     let lock = File::options()
@@ -430,7 +461,7 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState), IngestError> {
     }
     if out.join(MANIFEST_FILE).exists() {
         if cfg.resume {
-            return Ok((lock, OutState::Complete));
+            return Ok((lock, OutState::Complete, created));
         }
         return Err(IngestError::Output {
             path: out.clone(),
@@ -458,7 +489,7 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState), IngestError> {
                 ),
             });
         }
-        return Ok((lock, OutState::Fresh));
+        return Ok((lock, OutState::Fresh, created));
     }
     if let Some(n) = leftovers.iter().find(|n| !ours(n)) {
         return Err(IngestError::Output {
@@ -475,7 +506,11 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState), IngestError> {
         path: out.clone(),
         reason,
     })?;
-    Ok((lock, progress.map_or(OutState::Fresh, OutState::Resume)))
+    Ok((
+        lock,
+        progress.map_or(OutState::Fresh, OutState::Resume),
+        created,
+    ))
 }
 
 /// Removes the temporary files of this run after it failed: a half-written shard must not keep the disk full
@@ -587,7 +622,7 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     let keys: Vec<&str> = units.iter().map(|(_, u)| u.key.as_str()).collect();
     let units_digest = digest(keys.join("\n").as_bytes());
 
-    let (_lock, state) = prepare_out(cfg)?;
+    let (lock, state, created_out) = prepare_out(cfg)?;
     if let OutState::Complete = state {
         let manifest = Manifest::read(&cfg.out)?;
         if manifest.config != config {
@@ -620,6 +655,15 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     let result = write_dataset(cfg, run, previous);
     if result.is_err() {
         remove_temporaries(&cfg.out);
+    }
+    if let Err(IngestError::Nothing { .. }) = &result {
+        // Nothing was written, so nothing is left to resume: take back the lock, and the folder when this run
+        // made it, so the disk is as the run found it (a lock in a folder the user made is no help to anyone).
+        drop(lock);
+        let _ = fs::remove_file(cfg.out.join(LOCK_FILE));
+        if created_out {
+            let _ = fs::remove_dir(&cfg.out);
+        }
     }
     result
 }
