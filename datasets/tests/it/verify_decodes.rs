@@ -94,3 +94,39 @@ fn damaged_pngs_fail_exactly_when_a_full_decode_fails() {
     }
     assert!(failures > 50, "only {failures} corruptions were caught");
 }
+
+/// JPEG frames decode in strict mode (a truncated or garbled one is an error, never a picture padded with grey):
+/// every kind of valid file cameras and tools write must still decode, to the pixels the `image` crate's own
+/// (lenient) decode gives, and each cut in half must fail. The files are made by
+/// `testdata/jpeg/make_jpegs.py` (Pillow): baseline 4:2:0 and 4:4:4, progressive, optimised Huffman tables,
+/// restart markers, grayscale, CMYK.
+#[test]
+fn strict_jpeg_decoding_accepts_every_valid_kind_and_refuses_each_truncation() {
+    let dir = avdc_testdata::repo_root().join("testdata/jpeg");
+    let mut seen = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().and_then(|x| x.to_str()) != Some("jpg") {
+            continue;
+        }
+        let name = path.display();
+        let bytes = std::fs::read(&path).unwrap();
+        let ours = decode_rgb8(&bytes).unwrap_or_else(|e| panic!("{name}: {e}"));
+        verify_decodes(&bytes).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let lenient = image::load_from_memory_with_format(&bytes, ImageFormat::Jpeg)
+            .unwrap()
+            .to_rgb8();
+        assert_eq!((ours.width(), ours.height()), (48, 32), "{name}");
+        assert!(ours == lenient, "{name}: strict and lenient decodes differ");
+        let cut = &bytes[..bytes.len() / 2];
+        assert!(decode_rgb8(cut).is_err(), "{name} cut in half decoded");
+        assert!(verify_decodes(cut).is_err(), "{name} cut in half verified");
+        seen += 1;
+    }
+    assert_eq!(
+        seen,
+        7,
+        "{}: the seven files of make_jpegs.py",
+        dir.display()
+    );
+}
