@@ -172,7 +172,9 @@ pub fn write_dataset(dir: &Path, records: &[VideoRecord]) -> PathBuf {
     dir.to_path_buf()
 }
 
-/// The demonstrations folder (`testdata/data` unless `AVDC_SHARED_DATA` is set).
+/// The demonstrations folder (`testdata/data` unless `AVDC_SHARED_DATA` is set). Only the video tests, which
+/// need the `ffmpeg` feature, read it.
+#[cfg_attr(not(feature = "ffmpeg"), allow(unused_imports))]
 pub use avdc_testdata::data_dir as shared_data;
 
 /// Discovers and loads every unit of `root`, the videos, rejects and warnings of all units together.
