@@ -358,6 +358,30 @@ fn broken_lerobot_metadata_is_an_error_naming_the_file() {
         assert!(!r.stderr.contains("`videos`"), "{}", r.stderr);
         assert_eq!(leftovers(&out), (vec![], false));
     }
+    // Values that parse but cannot be right: the dataset is a reject naming the file and the key, and since it
+    // was the only input, exit 4 with nothing written.
+    let info: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(shared_data("lerobot-v21-sample").join("meta/info.json")).unwrap(),
+    )
+    .unwrap();
+    for (key, bad) in [
+        ("fps", serde_json::json!("abc")),
+        ("fps", serde_json::json!(0)),
+        ("fps", serde_json::json!(-30)),
+        ("chunks_size", serde_json::json!(0)),
+    ] {
+        let mut v = info.clone();
+        v[key] = bad.clone();
+        let c = Corpus::at(&c.root).write("meta/info.json", v.to_string().as_bytes());
+        let r = ingest(&c.root, &out, &[]);
+        assert_eq!(r.code, 4, "{key}={bad}: {}", r.stderr);
+        assert!(
+            r.stderr.contains("meta/info.json") && r.stderr.contains(key),
+            "{key}={bad}: {}",
+            r.stderr
+        );
+        assert!(!out.exists(), "{key}={bad}: {} left behind", out.display());
+    }
 }
 
 #[test]

@@ -56,23 +56,24 @@ static DATASET: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
 
 /// The bundled Meta-World demo videos ingested by the real `avdc-ingest` (once per test binary).
 pub fn dataset() -> PathBuf {
-    DATASET
-        .get_or_init(|| {
-            let src = avdc_testdata::data("metaworld-avdc-dense");
-            assert!(src.is_dir(), "bundled data missing: {}", src.display());
-            let dir = tempfile::tempdir().unwrap();
-            let out = dir.path().join("ds");
-            let o = Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
-                .arg(&src)
-                .arg("--out")
-                .arg(&out)
-                .output()
-                .unwrap();
-            assert!(o.status.success(), "avdc-ingest failed: {}", text(&o));
-            (dir, out)
-        })
-        .1
-        .clone()
+    DATASET.get_or_init(|| ingest_bundled(&[])).1.clone()
+}
+
+/// The bundled Meta-World demo videos ingested by the real `avdc-ingest` with `extra` flags, into a temporary
+/// folder that lives as long as the returned guard.
+fn ingest_bundled(extra: &[&str]) -> (tempfile::TempDir, PathBuf) {
+    let src = avdc_testdata::data("metaworld-avdc-dense");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let o = Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
+        .arg(&src)
+        .arg("--out")
+        .arg(&out)
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "avdc-ingest failed: {}", text(&o));
+    (dir, out)
 }
 
 /// A binary's path by name.
@@ -181,17 +182,7 @@ static SHARDED: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
 pub fn sharded_dataset() -> PathBuf {
     SHARDED
         .get_or_init(|| {
-            let src = avdc_testdata::data("metaworld-avdc-dense");
-            let dir = tempfile::tempdir().unwrap();
-            let out = dir.path().join("ds");
-            let o = Command::new(env!("CARGO_BIN_EXE_avdc-ingest"))
-                .arg(&src)
-                .arg("--out")
-                .arg(&out)
-                .args(["--shard-size", "3M", "-q"])
-                .output()
-                .unwrap();
-            assert!(o.status.success(), "avdc-ingest failed: {}", text(&o));
+            let (dir, out) = ingest_bundled(&["--shard-size", "3M", "-q"]);
             let m = manifest(&out);
             let n = m["shards"].as_array().map_or(0, Vec::len);
             assert!(n >= 4, "expected at least 4 shards, got {n}");
