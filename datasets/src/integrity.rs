@@ -1,10 +1,10 @@
 //! Checking a dataset's shards against its manifest before trusting them: every shard's size and sha256, hashed
 //! on a few threads, with a per-shard cache keyed by size and modification time.
 //!
-//! Why a cache: hashing runs at about 1 GB/s per thread, so a terabyte dataset costs minutes at every start. A
-//! training run checks its dataset when it opens it and records each shard's result in its run folder; a resume
-//! re-hashes only the shards whose size or modification time changed since (a rewrite that keeps both is not
-//! caught until `avdc-data verify`, which never uses the cache).
+//! Why a cache: sha256 runs at the order of a gigabyte per second per thread on SHA-extension CPUs, so a terabyte
+//! dataset would cost minutes at every start. A training run checks its dataset when it opens it and records each
+//! shard's result in its run folder; a resume re-hashes only the shards whose size or modification time changed
+//! since (a rewrite that keeps both is not caught until `avdc-data verify`, which never uses the cache).
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -115,15 +115,12 @@ pub fn check_shards(
             };
             let path = dir.join(&entry.file);
             let key = path.display().to_string();
+            let unreadable = |e: &dyn std::fmt::Display| ShardDamage {
+                path: path.clone(),
+                what: format!("cannot be read: {e}"),
+            };
             let result = match stamp(&path) {
-                Err(e) => (
-                    Some(ShardDamage {
-                        path: path.clone(),
-                        what: format!("cannot be read: {e}"),
-                    }),
-                    None,
-                    false,
-                ),
+                Err(e) => (Some(unreadable(&e)), None, false),
                 Ok((bytes, _)) if bytes != entry.bytes => {
                     (compare(&path, entry, "", bytes), None, false)
                 }
@@ -143,14 +140,7 @@ pub fn check_shards(
                             }),
                             false,
                         ),
-                        Err(e) => (
-                            Some(ShardDamage {
-                                path: path.clone(),
-                                what: format!("cannot be read: {e}"),
-                            }),
-                            None,
-                            false,
-                        ),
+                        Err(e) => (Some(unreadable(&e)), None, false),
                     },
                 },
             };
