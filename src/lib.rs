@@ -8,6 +8,8 @@
 pub mod bench;
 pub mod data_cmd;
 pub mod demo;
+pub mod eval_cmd;
 pub mod exit;
 pub mod ingest_cmd;
+pub mod sample_cmd;
 pub mod train_cmd;

@@ -1,5 +1,5 @@
-//! Front ends of the training side: `avdc-train`, `avdc-eval`, `avdc-sample`, `avdc-ablate` (and the shared
-//! argument pieces). Each `run_*` takes the argument list and returns the process exit code ([`crate::exit`]).
+//! Front ends of the training side: `avdc-train`, `avdc-ablate`, `avdc-finetune`, and the argument pieces they
+//! share with `avdc-eval` ([`crate::eval_cmd`]) and `avdc-sample` ([`crate::sample_cmd`]). Each `run_*` takes the argument list and returns the process exit code ([`crate::exit`]).
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -7,9 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow};
 use avdc_train::trainer::ablate::{AblateOptions, Ablation, ablate};
-use avdc_train::trainer::eval::{EvalOptions, evaluate};
 use avdc_train::trainer::load::WeightsChoice;
-use avdc_train::trainer::sample::{SampleOptions, sample};
 use avdc_train::trainer::{
     ConfigSource, StopFlag, StopReason, TrainError, TrainOptions, parse_device, train,
 };
@@ -55,7 +53,7 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
 }
 
 /// A guidance weight: any finite float (NaN and infinities would turn every sample into NaN).
-fn guidance_arg(s: &str) -> Result<f64, String> {
+pub(crate) fn guidance_arg(s: &str) -> Result<f64, String> {
     let g: f64 = s
         .trim()
         .parse()
@@ -70,7 +68,7 @@ fn guidance_arg(s: &str) -> Result<f64, String> {
 }
 
 /// A count of 1 or more.
-fn positive_arg(s: &str) -> Result<usize, String> {
+pub(crate) fn positive_arg(s: &str) -> Result<usize, String> {
     match s.trim().parse::<usize>() {
         Ok(n) if n >= 1 => Ok(n),
         _ => Err(format!(
@@ -79,7 +77,7 @@ fn positive_arg(s: &str) -> Result<usize, String> {
     }
 }
 
-fn weights_arg(s: &str) -> Result<WeightsChoice, String> {
+pub(crate) fn weights_arg(s: &str) -> Result<WeightsChoice, String> {
     WeightsChoice::parse(s).ok_or_else(|| format!("--weights must be ema or online, not {s:?}"))
 }
 
@@ -197,11 +195,11 @@ pub enum TrainSub {
     },
 }
 
-fn command_line() -> String {
+pub(crate) fn command_line() -> String {
     std::env::args().collect::<Vec<_>>().join(" ")
 }
 
-fn report(tool: &str, r: anyhow::Result<i32>) -> i32 {
+pub(crate) fn report(tool: &str, r: anyhow::Result<i32>) -> i32 {
     match r {
         Ok(code) => code,
         Err(e) => {
@@ -349,185 +347,6 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
     )
 }
 
-/// `avdc-eval` arguments.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "avdc-eval",
-    version,
-    about = "Last-frame MSE (paper appendix E) of a run or checkpoint on a dataset's held-out clips",
-    after_help = HELP
-)]
-pub struct EvalArgs {
-    /// Run folder (its newest valid checkpoint).
-    #[arg(long, conflicts_with = "checkpoint")]
-    pub run: Option<PathBuf>,
-    /// Checkpoint folder (RUN/checkpoints/<step>).
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
-    /// Dataset folder (the run's training dataset → its held-out split; another dataset → all of it).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// Videos to generate.
-    #[arg(long, default_value_t = 32)]
-    pub samples: usize,
-    /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps, else diffusion.sampling_timesteps.
-    #[arg(long)]
-    pub sampling: Option<String>,
-    /// Classifier-free guidance weight (a finite float). Default: the run's sample.guidance.
-    #[arg(long, value_parser = guidance_arg)]
-    pub guidance: Option<f64>,
-    /// `ema` (default) or `online`.
-    #[arg(long, default_value = "ema", value_parser = weights_arg)]
-    pub weights: WeightsChoice,
-    /// Seed of the clip draws and the noise.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Videos per batch (1 or more).
-    #[arg(long, default_value_t = 8, value_parser = positive_arg)]
-    pub batch: usize,
-    /// JSON output.
-    #[arg(long)]
-    pub json: bool,
-    /// Device.
-    #[command(flatten)]
-    pub device: DeviceArg,
-}
-
-fn parse_sampling(s: &str) -> anyhow::Result<usize> {
-    if s == "ddpm" {
-        return Ok(100);
-    }
-    s.strip_prefix("ddim:")
-        .and_then(|k| k.parse().ok())
-        .filter(|&k: &usize| k >= 1)
-        .ok_or_else(|| anyhow!("--sampling must be ddim:K (K >= 1) or ddpm, not {s:?}"))
-}
-
-/// `avdc-eval`.
-pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
-    let a: EvalArgs = match exit::parse(args) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    report(
-        "avdc-eval",
-        (|| {
-            let checkpoint = a
-                .run
-                .clone()
-                .or_else(|| a.checkpoint.clone())
-                .ok_or_else(|| anyhow!("give --run DIR or --checkpoint DIR"))?;
-            let steps = a.sampling.as_deref().map(parse_sampling).transpose()?;
-            let r = evaluate(&EvalOptions {
-                checkpoint,
-                data: a.data.clone(),
-                samples: a.samples,
-                steps,
-                guidance: a.guidance,
-                weights: a.weights,
-                seed: a.seed,
-                batch: a.batch,
-                device: parse_device(&a.device.device)?,
-            })?;
-            if a.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                println!(
-                    "last-frame MSE {:.5} ± {:.5} (n = {}, step {}, {} weights, {} sampling steps, guidance {})",
-                    r.mse_mean,
-                    r.mse_stderr,
-                    r.n,
-                    r.step,
-                    if a.weights == WeightsChoice::Ema {
-                        "EMA"
-                    } else {
-                        "online"
-                    },
-                    r.sampling_steps,
-                    r.guidance
-                );
-                println!("clips: {}", r.split);
-                println!("text encoder: {}", r.text_encoder);
-                for (task, m) in &r.per_task {
-                    println!("  {task:<28} {:.5} ± {:.5} (n = {})", m.mean, m.stderr, m.n);
-                }
-            }
-            Ok(exit::OK)
-        })(),
-    )
-}
-
-/// `avdc-sample` arguments.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "avdc-sample",
-    version,
-    about = "Generate one video from a first frame and a task text (GIF + PNG strip)",
-    after_help = HELP
-)]
-pub struct SampleArgs {
-    /// Run folder (newest checkpoint) or checkpoint folder.
-    #[arg(long)]
-    pub run: PathBuf,
-    /// First frame (PNG/JPEG, any size; preprocessed like the run's training frames).
-    #[arg(long)]
-    pub image: PathBuf,
-    /// Task text, e.g. "door open".
-    #[arg(long)]
-    pub text: String,
-    /// Output GIF; a PNG strip is written beside it.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Sampling steps, 1 up to the run's diffusion.timesteps (DDIM below it, DDPM at it). Default: the run's
-    /// sample.steps, else diffusion.sampling_timesteps.
-    #[arg(long)]
-    pub steps: Option<usize>,
-    /// Guidance weight (a finite float). Default: the run's sample.guidance.
-    #[arg(long, value_parser = guidance_arg)]
-    pub guidance: Option<f64>,
-    /// `ema` (default) or `online`.
-    #[arg(long, default_value = "ema", value_parser = weights_arg)]
-    pub weights: WeightsChoice,
-    /// Noise seed.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Device.
-    #[command(flatten)]
-    pub device: DeviceArg,
-}
-
-/// `avdc-sample`.
-pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
-    let a: SampleArgs = match exit::parse(args) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    report(
-        "avdc-sample",
-        (|| {
-            let f = sample(&SampleOptions {
-                checkpoint: a.run.clone(),
-                image: a.image.clone(),
-                text: a.text.clone(),
-                out: a.out.clone(),
-                steps: a.steps,
-                guidance: a.guidance,
-                weights: a.weights,
-                seed: a.seed,
-                device: parse_device(&a.device.device)?,
-            })?;
-            println!(
-                "wrote {} and {} ({} generated frames; text encoder: {})",
-                f.gif.display(),
-                f.png.display(),
-                f.frames,
-                f.text_encoder
-            );
-            Ok(exit::OK)
-        })(),
-    )
-}
-
 /// `avdc-ablate` arguments.
 #[derive(Debug, clap::Parser)]
 #[command(
@@ -627,13 +446,7 @@ pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
                 stop: StopFlag::install(),
                 command: command_line(),
             })?;
-            println!("arm      step  mse_mean   mse_stderr  n");
-            for (arm, p) in &s.rows {
-                println!(
-                    "{arm:<8} {:>5}  {:.6}  {:.6}    {}",
-                    p.step, p.mse_mean, p.mse_stderr, p.n
-                );
-            }
+            print!("{}", crate::eval_cmd::ablate_table(&s.rows));
             println!(
                 "{}: {}, {}, {}",
                 if s.finished {

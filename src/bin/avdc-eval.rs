@@ -1,4 +1,4 @@
-//! `avdc-eval`: see `avdc::train_cmd` (exit codes in `--help`).
+//! `avdc-eval`: see `avdc::eval_cmd` (exit codes in `--help`).
 fn main() {
-    std::process::exit(avdc::train_cmd::run_eval(std::env::args_os()));
+    std::process::exit(avdc::eval_cmd::run_eval(std::env::args_os()));
 }

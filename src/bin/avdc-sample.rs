@@ -1,4 +1,4 @@
-//! `avdc-sample`: see `avdc::train_cmd` (exit codes in `--help`).
+//! `avdc-sample`: see `avdc::sample_cmd` (exit codes in `--help`).
 fn main() {
-    std::process::exit(avdc::train_cmd::run_sample(std::env::args_os()));
+    std::process::exit(avdc::sample_cmd::run_sample(std::env::args_os()));
 }
