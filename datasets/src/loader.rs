@@ -22,7 +22,7 @@ pub mod decode;
 pub mod inspect;
 pub mod plan;
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
@@ -34,7 +34,7 @@ use crate::codec::CodecError;
 use crate::sampler::{Sampler, SamplerError};
 use crate::shard::{Dataset, ShardError};
 use crate::transform::{CropChoice, Preprocess, Scratch, Size, TransformError};
-pub use plan::{Cursor, Plan, PlanError, SampleSpec, Split, Step, VideoShape};
+pub use plan::{Cursor, LastBatch, Plan, PlanError, SampleSpec, Split, Step, VideoShape};
 
 /// Errors of the dataloader; each names the video (global index) and, where it applies, the frame.
 #[derive(Debug, thiserror::Error)]
@@ -147,9 +147,11 @@ pub struct LoaderConfig {
     /// Shuffle each epoch (default true, like AVDC's `DataLoader(shuffle=True)`).
     #[serde(default = "default_true")]
     pub shuffle: bool,
-    /// Drop each epoch's incomplete last step (default false, like PyTorch's `DataLoader`).
+    /// What a step does at the end of an epoch ([`LastBatch`]): `carry` (default) fills it from the next
+    /// epoch so every batch is full, `short` gives the epoch's last batch only the clips left (AVDC, PyTorch's
+    /// `DataLoader`), `drop` leaves out an epoch's incomplete last step.
     #[serde(default)]
-    pub drop_last: bool,
+    pub last_batch: LastBatch,
     /// This process's data-parallel rank (default 0).
     #[serde(default)]
     pub rank: usize,
@@ -162,7 +164,8 @@ pub struct LoaderConfig {
     /// Batches the background thread may hold ready (default 4); bounds the loader's memory.
     #[serde(default = "default_prefetch")]
     pub prefetch: usize,
-    /// Stop at the start of this epoch (default: never; the trainer cycles forever as AVDC does).
+    /// Stop at the start of this epoch (default: never; the trainer cycles forever as AVDC does). No batch
+    /// holds a clip of this epoch, so with `carry` the last batch before it may be short.
     #[serde(default)]
     pub epochs: Option<u64>,
     /// Restrict the loader to these global video indices (a training or held-out split); `None` = all videos.
@@ -208,7 +211,7 @@ impl LoaderConfig {
             batch_size,
             seed: 0,
             shuffle: true,
-            drop_last: false,
+            last_batch: LastBatch::Carry,
             rank: 0,
             world_size: 1,
             threads: default_threads(),
@@ -226,7 +229,8 @@ impl LoaderConfig {
             batch_size: self.batch_size,
             rank: self.rank,
             world_size: self.world_size,
-            drop_last: self.drop_last,
+            last_batch: self.last_batch,
+            end: self.epochs,
         }
     }
 
@@ -275,7 +279,8 @@ pub struct Batch {
     pub tasks: Vec<String>,
     /// Index of each sample's task in [`BatchBuilder::tasks`] (sorted distinct texts), for cached encodings.
     pub task_ids: Vec<u32>,
-    /// Provenance of each sample (video, start, indices, crop).
+    /// Provenance of each sample (its own epoch and position, video, start, indices, crop): a batch that
+    /// carries over an epoch's end holds samples of two epochs.
     pub samples: Vec<SampleSpec>,
     /// Where this batch's step starts.
     pub cursor: Cursor,
@@ -322,8 +327,8 @@ pub struct BatchBuilder {
     video_map: Vec<usize>,
     output: Size,
     pool: rayon::ThreadPool,
-    /// The order of the epoch last asked for.
-    order: Option<(u64, Vec<u64>)>,
+    /// The orders of the epochs the last step touched (more than one when it carried over an epoch's end).
+    orders: BTreeMap<u64, Vec<u64>>,
     /// Preprocessed clips, when the samples are deterministic and `cache_bytes > 0`.
     cache: Option<decode::ClipCache>,
 }
@@ -420,11 +425,11 @@ impl BatchBuilder {
             plan = plan.without_random_draws();
         }
         let split = config.split();
-        if plan.epoch_len() == 0 || split.step(Cursor::default(), plan.epoch_len()).is_none() {
+        if !split.has_steps(plan.epoch_len()) {
             return Err(LoaderError::Empty {
                 dir: dataset.dir().display().to_string(),
                 reason: format!(
-                    "{} samples per epoch, drop_last needs at least batch_size·world_size = {}",
+                    "{} samples per epoch, last_batch = drop needs at least batch_size·world_size = {}",
                     plan.epoch_len(),
                     split.step_len()
                 ),
@@ -450,7 +455,7 @@ impl BatchBuilder {
             video_map,
             output,
             pool,
-            order: None,
+            orders: BTreeMap::new(),
             cache,
         })
     }
@@ -485,7 +490,8 @@ impl BatchBuilder {
         &self.dataset
     }
 
-    /// The specs of this rank's next step at `cursor` (no pixels touched).
+    /// The specs of this rank's next step at `cursor` (no pixels touched); `None` when no step is left (see
+    /// [`Split::step`]).
     pub fn specs(
         &mut self,
         cursor: Cursor,
@@ -493,30 +499,25 @@ impl BatchBuilder {
         let Some(step) = self.split.step(cursor, self.plan.epoch_len()) else {
             return Ok(None);
         };
-        let epoch = step.cursor.epoch;
-        if self.order.as_ref().is_none_or(|(e, _)| *e != epoch) {
-            self.order = Some((epoch, self.plan.order(epoch)));
+        // Only the orders of this step's epochs are kept (a later call that goes back recomputes its own).
+        self.orders.retain(|&e, _| e >= step.cursor.epoch);
+        let mut specs = Vec::with_capacity(step.positions.len());
+        for &at in &step.positions {
+            let plan = &self.plan;
+            let order = self
+                .orders
+                .entry(at.epoch)
+                .or_insert_with(|| plan.order(at.epoch));
+            let (mut s, _) = plan.sample(at.epoch, at.position, order)?;
+            s.video = self.video_map[s.video];
+            specs.push(s);
         }
-        let order = self
-            .order
-            .as_ref()
-            .map(|(_, o)| o.as_slice())
-            .unwrap_or_default();
-        let specs = step
-            .positions
-            .iter()
-            .map(|&p| {
-                self.plan.sample(epoch, p, order).map(|(mut s, _)| {
-                    s.video = self.video_map[s.video];
-                    s
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
         Ok(Some((step, specs)))
     }
 
-    /// The batch of this rank's step at `cursor` (`None` only when no epoch has a step). A step in which this
-    /// rank has no position (an epoch's partial last step with `W > 1`) is skipped.
+    /// The batch of this rank's step at `cursor` (`None` when no step is left: no epoch has a step, or the
+    /// end epoch is reached). A step in which this rank has no position (a short step with `W > 1`) is
+    /// skipped.
     pub fn batch(&mut self, cursor: Cursor) -> Result<Option<Batch>, LoaderError> {
         let mut cursor = cursor;
         loop {
@@ -606,10 +607,9 @@ impl Loader {
         let epoch_len = builder.epoch_len();
         let tasks = builder.tasks().to_vec();
         let frame_size = builder.frame_size();
-        let end = config.epochs;
         let handle = std::thread::Builder::new()
             .name("avdc-loader".into())
-            .spawn(move || produce(builder, start, end, tx))
+            .spawn(move || produce(builder, start, tx))
             .map_err(|e| LoaderError::ThreadPool {
                 threads: 1,
                 reason: e.to_string(),
@@ -640,19 +640,12 @@ impl Loader {
     }
 }
 
-fn produce(
-    mut builder: BatchBuilder,
-    start: Cursor,
-    end: Option<u64>,
-    tx: SyncSender<Result<Batch, LoaderError>>,
-) {
+fn produce(mut builder: BatchBuilder, start: Cursor, tx: SyncSender<Result<Batch, LoaderError>>) {
+    // The end epoch is the split's: `batch` returns `None` once no step is left before it.
     let mut cursor = start;
-    while end.is_none_or(|e| builder.split().normalize(cursor, builder.epoch_len()).epoch < e) {
+    loop {
         match builder.batch(cursor) {
             Ok(Some(batch)) => {
-                if end.is_some_and(|e| batch.cursor.epoch >= e) {
-                    return;
-                }
                 cursor = batch.next;
                 if tx.send(Ok(batch)).is_err() {
                     return;

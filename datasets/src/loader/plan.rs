@@ -12,17 +12,35 @@
 //!   [`rng_key`]`(seed, e, "item")`, stream `k`; first the sampler's start (adaptive, frameskip), then the crop's
 //!   `x`, then its `y` (only when the preset has a random crop). No generator is shared between items, so
 //!   decoding in parallel, in any order, or after a resume gives the same clips.
-//! - **Rank split.** The samples of an epoch are consumed in *global steps* of `B·W` positions (`B` = batch size
-//!   per rank, `W` = world size); in the step starting at position `p`, rank `r` takes positions
-//!   `p + r, p + r + W, …` (`B` of them, fewer in the epoch's last step). Every position goes to exactly one rank.
-//! - **Cursor.** `(epoch, position)`: the positions before `position` of `epoch` are consumed (by all ranks
-//!   together). The cursor after a step is the next step's start, or `(epoch + 1, 0)` once the epoch is done, so
-//!   a run restarted from a saved cursor continues with exactly the batches the uninterrupted run would have
-//!   produced (same `B` and `W`; with other values it still visits the rest of the epoch once, without overlap).
-//! - **`drop_last`.** `false` (PyTorch's `DataLoader` default, which AVDC uses): the epoch's last step is partial,
-//!   so the last batch can be smaller, and with `W > 1` some ranks may have one batch fewer in that epoch.
-//!   `true`: an epoch stops before a step with fewer than `B·W` positions left, so every batch is full and every
-//!   rank sees the same number of batches (what lock-step data-parallel training needs).
+//! - **Global steps.** The samples are consumed in *global steps* of `B·W` positions (`B` = batch size per
+//!   rank, `W` = world size). A step is a list of `(epoch, position)` pairs, taken in order from its starting
+//!   cursor; what happens when the epoch runs out before the list is full is [`LastBatch`]:
+//!   - `carry` (default): the step goes on with positions `0, 1, …` of the *next* epoch, in that epoch's own
+//!     order and with its own draws (through as many epochs as it takes when an epoch is shorter than a step),
+//!     so every step has exactly `B·W` samples. Each sample's [`SampleSpec`] records its own epoch, and the
+//!     stream of samples is the same as without carrying: epoch 0's order, then epoch 1's, …, only cut into
+//!     batches differently. Why the default: with one clip per video per epoch, an epoch is often just over a
+//!     batch (9 training videos at batch 8 in the tiny preset), and a short last batch would then make every
+//!     other optimizer step a step on one clip instead of eight.
+//!   - `short` (what AVDC does: PyTorch's `DataLoader` with `drop_last=False`): the step stops at the end of
+//!     the epoch, so the epoch's last batch may be smaller and, with `W > 1`, some ranks may have no sample in
+//!     it (they skip it, so ranks can see different numbers of batches in an epoch).
+//!   - `drop`: a step with fewer than `B·W` positions left in its epoch is not taken; the epoch ends there, so
+//!     every batch is full and every rank has one at every step (as with `carry`; what lock-step
+//!     data-parallel training needs), but the clips at the end of each epoch's order are not seen in that epoch.
+//! - **Rank split.** Rank `r` takes the entries `r, r + W, r + 2W, …` of its global step's list (`B` of them,
+//!   fewer in a short step), whichever epochs they come from. Every position of the step goes to exactly one
+//!   rank.
+//! - **Cursor.** `(epoch, position)`: the positions before `position` of `epoch`, and every earlier epoch, are
+//!   consumed (by all ranks together). The cursor after a step is the pair after its last entry: `(epoch,
+//!   next position)`, or `(epoch + 1, 0)` once the epoch is done — after a carrying step that is `(the next
+//!   epoch, the positions already taken from it)`. Since a step is a function of its cursor alone, a run
+//!   restarted from a saved cursor continues with exactly the batches the uninterrupted run would have
+//!   produced (same `B`, `W` and [`LastBatch`]; with other values it still visits the rest of the stream once,
+//!   without overlap).
+//! - **End.** With an end epoch (`LoaderConfig::epochs`), no step takes a position of that epoch or a later
+//!   one: the last step before it stops at the end of the previous epoch, so it may be short even with
+//!   `carry` (the loader's samples are then exactly the epochs before the end, each once).
 
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -47,6 +65,51 @@ impl Cursor {
     /// `Cursor { epoch, position }`.
     pub const fn new(epoch: u64, position: u64) -> Cursor {
         Cursor { epoch, position }
+    }
+}
+
+/// What a step does at the end of an epoch (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "snake_case")]
+pub enum LastBatch {
+    /// Fill the step from the next epoch's order: every batch has `B` samples.
+    #[default]
+    Carry,
+    /// Stop the step at the end of the epoch: its last batch may be short (AVDC's behaviour).
+    Short,
+    /// Leave out an epoch's incomplete last step: every batch is full, the epoch's last clips are skipped.
+    Drop,
+}
+
+impl LastBatch {
+    /// Every mode, in declaration order.
+    pub const ALL: [LastBatch; 3] = [LastBatch::Carry, LastBatch::Short, LastBatch::Drop];
+
+    /// The name used in configs (`carry`, `short`, `drop`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LastBatch::Carry => "carry",
+            LastBatch::Short => "short",
+            LastBatch::Drop => "drop",
+        }
+    }
+}
+
+impl std::fmt::Display for LastBatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for LastBatch {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<LastBatch, String> {
+        LastBatch::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("{s:?} is not one of carry, short, drop"))
     }
 }
 
@@ -284,15 +347,16 @@ impl Plan {
 /// One rank's share of one global step.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Step {
-    /// Where the step starts.
+    /// Where the step starts (normalised: within an epoch that has a step).
     pub cursor: Cursor,
-    /// This rank's positions in the epoch (possibly empty in an epoch's partial last step).
-    pub positions: Vec<u64>,
+    /// This rank's samples as `(epoch, position)` pairs, in order; they span two or more epochs when the step
+    /// carries over an epoch's end, and the list is empty when this rank has no sample in a short step.
+    pub positions: Vec<Cursor>,
     /// The cursor after the step.
     pub next: Cursor,
 }
 
-/// Batch size, rank split and `drop_last` (module docs).
+/// Batch size, rank split, [`LastBatch`] and end epoch (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Split {
     /// Samples per batch on each rank.
@@ -301,8 +365,10 @@ pub struct Split {
     pub rank: usize,
     /// Number of data-parallel ranks.
     pub world_size: usize,
-    /// Drop an epoch's incomplete last step.
-    pub drop_last: bool,
+    /// What a step does at the end of an epoch.
+    pub last_batch: LastBatch,
+    /// No step takes a position of this epoch or a later one (`None`: never ends).
+    pub end: Option<u64>,
 }
 
 impl Split {
@@ -311,33 +377,59 @@ impl Split {
         (self.batch_size * self.world_size) as u64
     }
 
-    /// Moves a cursor that points at or past the end of its epoch (or, with `drop_last`, at an incomplete last
-    /// step) to the start of the next epoch.
+    /// Moves a cursor that points at or past the end of its epoch (or, with [`LastBatch::Drop`], at an
+    /// incomplete last step) to the start of the next epoch.
     pub fn normalize(&self, cursor: Cursor, epoch_len: u64) -> Cursor {
         let left = epoch_len.saturating_sub(cursor.position);
-        if left == 0 || (self.drop_last && left < self.step_len()) {
+        if left == 0 || (self.last_batch == LastBatch::Drop && left < self.step_len()) {
             Cursor::new(cursor.epoch + 1, 0)
         } else {
             cursor
         }
     }
 
-    /// The step starting at `cursor` (normalised first). `None` when an epoch has no step at all (no samples,
-    /// or fewer than `B·W` with `drop_last`).
+    /// Whether every epoch has at least one step (`false` for an empty epoch, or with
+    /// [`LastBatch::Drop`] for an epoch shorter than `B·W`).
+    pub fn has_steps(&self, epoch_len: u64) -> bool {
+        epoch_len > 0 && (self.last_batch != LastBatch::Drop || epoch_len >= self.step_len())
+    }
+
+    /// The step starting at `cursor` (normalised first). `None` when an epoch has no step at all (see
+    /// [`Split::has_steps`]) or the step would start at or after the end epoch.
     pub fn step(&self, cursor: Cursor, epoch_len: u64) -> Option<Step> {
-        if epoch_len == 0 || (self.drop_last && epoch_len < self.step_len()) {
+        if !self.has_steps(epoch_len) {
             return None;
         }
-        let cursor = self.normalize(cursor, epoch_len);
-        let end = (cursor.position + self.step_len()).min(epoch_len);
-        let positions: Vec<u64> = (cursor.position + self.rank as u64..end)
+        let start = self.normalize(cursor, epoch_len);
+        if self.end.is_some_and(|e| start.epoch >= e) {
+            return None;
+        }
+        let want = self.step_len();
+        let mut global: Vec<Cursor> = Vec::with_capacity(want as usize);
+        let mut at = start;
+        loop {
+            let stop = (at.position + (want - global.len() as u64)).min(epoch_len);
+            global.extend((at.position..stop).map(|p| Cursor::new(at.epoch, p)));
+            at.position = stop;
+            let full = global.len() as u64 == want;
+            let next_epoch = at.epoch + 1;
+            if full
+                || self.last_batch != LastBatch::Carry
+                || self.end.is_some_and(|e| next_epoch >= e)
+            {
+                break;
+            }
+            at = Cursor::new(next_epoch, 0);
+        }
+        let positions = global
+            .into_iter()
+            .skip(self.rank)
             .step_by(self.world_size)
             .collect();
-        let next = self.normalize(Cursor::new(cursor.epoch, end), epoch_len);
         Some(Step {
-            cursor,
+            cursor: start,
             positions,
-            next,
+            next: self.normalize(at, epoch_len),
         })
     }
 }

@@ -5,7 +5,9 @@ use crate::loader_support;
 use std::sync::Arc;
 
 use avdc_datasets::Dataset;
-use avdc_datasets::loader::{Batch, BatchBuilder, Cursor, Loader, LoaderConfig, LoaderError};
+use avdc_datasets::loader::{
+    Batch, BatchBuilder, Cursor, LastBatch, Loader, LoaderConfig, LoaderError,
+};
 use avdc_datasets::sampler::Sampler;
 use avdc_datasets::schema::Codec;
 use avdc_datasets::transform::{Preprocess, Size};
@@ -86,7 +88,7 @@ fn batches_are_frame_major_with_one_crop_per_clip() {
     let (_dir, ds) = open(Codec::Raw);
     let cfg = config(Sampler::Adaptive { frames: 8 }, 4);
     let batches = all_batches(&ds, &cfg, Cursor::default());
-    // 6 videos, one item each, batch 4, drop_last = false: 4 + 2.
+    // 6 videos, one item each, batch 4, one epoch: 4 + 2 (no step takes a clip of the end epoch).
     assert_eq!(
         batches.iter().map(Batch::len).collect::<Vec<_>>(),
         vec![4, 2]
@@ -258,9 +260,9 @@ fn configuration_errors_name_the_key() {
     };
     let err = BatchBuilder::new(ds.clone(), &big).unwrap_err();
     assert!(err.to_string().contains("video 0"), "{err}");
-    // drop_last with more ranks x batch than samples leaves nothing to load.
+    // `drop` with more ranks x batch than samples leaves nothing to load.
     let empty = LoaderConfig {
-        drop_last: true,
+        last_batch: LastBatch::Drop,
         ..config(Sampler::metaworld(), 7)
     };
     assert!(matches!(
@@ -316,7 +318,8 @@ fn clip_cache_changes_nothing_but_speed() {
         ..cached.clone()
     };
     let a = all_batches(&png, &plain, Cursor::default());
-    assert_eq!(a.len(), 6);
+    // 6 clips per epoch, 3 epochs, batches of 4 carried across the epochs: 4, 4, 4, 4, 2.
+    assert_eq!(a.len(), 5);
     assert_eq!(all_batches(&png, &cached, Cursor::default()), a);
     assert_eq!(all_batches(&png, &tiny, Cursor::default()), a);
     // A random sampler is never cached (its clips differ per epoch), so the option is inert there.

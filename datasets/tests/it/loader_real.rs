@@ -45,10 +45,15 @@ fn metaworld_preset_on_real_frames() {
         .map(|b| b.unwrap())
         .collect();
     assert_eq!(a, b, "png and raw shards must give identical batches");
-    // 11 videos per epoch, B = 4: 4 + 4 + 3, twice.
+    // 11 videos per epoch, B = 4, two epochs: full batches across the epoch boundary (the third takes epoch
+    // 0's last 3 clips and epoch 1's first), then the end epoch cuts the last one short.
     assert_eq!(
         a.iter().map(Batch::len).collect::<Vec<_>>(),
-        vec![4, 4, 3, 4, 4, 3]
+        vec![4, 4, 4, 4, 4, 2]
+    );
+    assert_eq!(
+        a[2].samples.iter().map(|s| s.epoch).collect::<Vec<_>>(),
+        vec![0, 0, 0, 1]
     );
     for batch in &a {
         assert_eq!(batch.x_shape[1..], [21, 128, 128]);

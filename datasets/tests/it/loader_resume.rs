@@ -6,7 +6,7 @@ use std::collections::BTreeSet;
 use std::sync::Arc;
 
 use avdc_datasets::Dataset;
-use avdc_datasets::loader::{Batch, Cursor, Loader, LoaderConfig, Split};
+use avdc_datasets::loader::{Batch, Cursor, LastBatch, Loader, LoaderConfig, Split};
 use avdc_datasets::sampler::Sampler;
 use avdc_datasets::schema::Codec;
 use avdc_datasets::transform::{Preprocess, Size};
@@ -60,12 +60,12 @@ fn resuming_from_any_saved_cursor_gives_the_uninterrupted_batches() {
 fn cursors_advance_by_steps_and_roll_over_epochs() {
     let (_dir, path) = standard(Codec::Raw);
     let ds = Arc::new(Dataset::open(&path).unwrap());
-    let full = run(
-        &ds,
-        &cfg(Sampler::Adaptive { frames: 8 }, 4, 2),
-        Cursor::default(),
-    );
-    // 6 items, B = 4, drop_last = false: per epoch a batch of 4 then of 2.
+    let short = LoaderConfig {
+        last_batch: LastBatch::Short,
+        ..cfg(Sampler::Adaptive { frames: 8 }, 4, 2)
+    };
+    let full = run(&ds, &short, Cursor::default());
+    // 6 items, B = 4, `short`: per epoch a batch of 4 then of 2.
     let cursors: Vec<(Cursor, Cursor)> = full.iter().map(|b| (b.cursor, b.next)).collect();
     assert_eq!(
         cursors,
@@ -76,9 +76,25 @@ fn cursors_advance_by_steps_and_roll_over_epochs() {
             (Cursor::new(1, 4), Cursor::new(2, 0)),
         ]
     );
+    // `carry` (the default): the second step takes epoch 0's last 2 and epoch 1's first 2.
+    let full = run(
+        &ds,
+        &cfg(Sampler::Adaptive { frames: 8 }, 4, 2),
+        Cursor::default(),
+    );
+    let cursors: Vec<(Cursor, Cursor)> = full.iter().map(|b| (b.cursor, b.next)).collect();
+    assert_eq!(
+        cursors,
+        vec![
+            (Cursor::new(0, 0), Cursor::new(0, 4)),
+            (Cursor::new(0, 4), Cursor::new(1, 2)),
+            (Cursor::new(1, 2), Cursor::new(2, 0)),
+        ]
+    );
 }
 
-/// Every position of every epoch is taken by exactly one rank.
+/// Every position of every epoch is taken by exactly one rank (`short` and `drop`, whose steps stay in one
+/// epoch and start at multiples of B·W).
 fn check_partition(ds: &Arc<Dataset>, c: &LoaderConfig, epochs: u64, epoch_len: u64) {
     let world = c.world_size;
     let mut seen: Vec<Vec<u64>> = vec![Vec::new(); epochs as usize];
@@ -107,7 +123,7 @@ fn check_partition(ds: &Arc<Dataset>, c: &LoaderConfig, epochs: u64, epoch_len: 
             p.len(),
             "epoch {e}: a position went to two ranks"
         );
-        if c.drop_last {
+        if c.last_batch == LastBatch::Drop {
             let kept = epoch_len - epoch_len % (c.batch_size * world) as u64;
             assert_eq!(p, (0..kept).collect::<Vec<_>>(), "epoch {e}");
             assert!(
@@ -133,16 +149,16 @@ fn ranks_split_each_epoch_without_overlap_or_loss() {
     let ds = Arc::new(Dataset::open(&path).unwrap());
     let frames: u64 = LENGTHS.iter().sum::<usize>() as u64;
     for world in [1, 2, 3, 4] {
-        for drop_last in [false, true] {
+        for last_batch in [LastBatch::Short, LastBatch::Drop] {
             let c = LoaderConfig {
                 world_size: world,
-                drop_last,
+                last_batch,
                 ..cfg(Sampler::Consecutive { frames: 4 }, 3, 2)
             };
             check_partition(&ds, &c, 2, frames);
             let c = LoaderConfig {
                 world_size: world,
-                drop_last,
+                last_batch,
                 ..cfg(Sampler::Adaptive { frames: 8 }, 1, 2)
             };
             check_partition(&ds, &c, 2, LENGTHS.len() as u64);
@@ -157,18 +173,32 @@ fn the_rank_split_of_a_step_is_strided() {
         batch_size: 3,
         rank: 1,
         world_size: 4,
-        drop_last: false,
+        last_batch: LastBatch::Short,
+        end: None,
     };
+    let at = |e, ps: &[u64]| ps.iter().map(|&p| Cursor::new(e, p)).collect::<Vec<_>>();
     let step = s.step(Cursor::new(0, 12), 30).unwrap();
-    assert_eq!(step.positions, vec![13, 17, 21]);
+    assert_eq!(step.positions, at(0, &[13, 17, 21]));
     assert_eq!(step.next, Cursor::new(0, 24));
-    // The partial last step 24..30: rank 1 takes 25, 29; the cursor rolls over.
+    // The short last step 24..30: rank 1 takes 25, 29; the cursor rolls over.
     let last = s.step(step.next, 30).unwrap();
-    assert_eq!(last.positions, vec![25, 29]);
+    assert_eq!(last.positions, at(0, &[25, 29]));
     assert_eq!(last.next, Cursor::new(1, 0));
-    // With drop_last the partial step is skipped: the epoch ends at 24.
+    // Carried, the step 24..30 goes on with 0..6 of epoch 1: rank 1 takes entries 1, 5, 9 of the 12.
+    let c = Split {
+        last_batch: LastBatch::Carry,
+        ..s
+    };
+    assert_eq!(c.step(Cursor::new(0, 12), 30).unwrap(), step);
+    let carried = c.step(step.next, 30).unwrap();
+    assert_eq!(
+        carried.positions,
+        [Cursor::new(0, 25), Cursor::new(0, 29), Cursor::new(1, 3)]
+    );
+    assert_eq!(carried.next, Cursor::new(1, 6));
+    // With `drop` the partial step is skipped: the epoch ends at 24.
     let d = Split {
-        drop_last: true,
+        last_batch: LastBatch::Drop,
         ..s
     };
     assert_eq!(

@@ -3,6 +3,7 @@
 
 mod loader;
 mod loader_inspect;
+mod loader_last_batch;
 mod loader_real;
 mod loader_resume;
 mod loader_split;
