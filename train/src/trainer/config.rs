@@ -5,10 +5,23 @@
 //! On `--resume` the run's own saved config is the base; only the keys in [`RESUMABLE_KEYS`] may be changed
 //! (how long to train, how often to save, where the data lives); any other change is refused with the key named,
 //! because it would change what the saved weights mean (nanoGPT's rule: shapes come from the checkpoint).
+//!
+//! Versions: a saved config outlives the code that wrote it, and a new key's default is chosen for new runs,
+//! not for what old code did. So [`RunConfig::version`] says which code's meaning a file has, and reading an
+//! older one upgrades it step by step to [`RunConfig::VERSION`] with the values that code used:
+//!
+//! - **0 → 1**: `data.last_batch` did not exist; the loader gave each epoch's last batch only the clips left,
+//!   so version 0 reads as `last_batch = "short"` (new runs default to `carry`, full batches).
+//!
+//! A *saved* config (a run's `RUN/config.toml`, a checkpoint's `config.toml`; [`RunConfig::load_saved`])
+//! without `version` is version 0: it was written before the key existed. A *preset* (`configs/*.toml`, a
+//! user's `--config` file; [`RunConfig::load`]) without it is the current version, so its defaults are today's.
+//! A version newer than this code's is refused naming the file, not guessed at.
 
 use std::path::{Path, PathBuf};
 
 use avdc_checkpoints::config as cfgload;
+use avdc_datasets::loader::LastBatch;
 use avdc_datasets::sampler::Sampler;
 use avdc_datasets::transform::Preprocess;
 use serde::{Deserialize, Serialize};
@@ -36,6 +49,9 @@ pub const RESUMABLE_KEYS: &[&str] = &[
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RunConfig {
+    /// Which code's meaning the file has (module docs); absent in configs saved before versions existed (0).
+    #[serde(default)]
+    pub version: u32,
     /// The network (UNet + Perceiver), see [`UnetConfig`] presets.
     pub model: UnetConfig,
     /// The diffusion (schedule, sampling, CFG drop).
@@ -69,6 +85,12 @@ pub struct DataConfig {
     /// trained on; 0 holds nothing out (evaluation then runs on training videos and says so).
     #[serde(default)]
     pub holdout_every: usize,
+    /// What a training step does at the end of an epoch: `carry` (default) fills the batch from the next
+    /// epoch's order so every batch has `train.batch_size` clips, `short` gives the epoch's last batch only the
+    /// clips left (the original's `DataLoader`), `drop` leaves those clips out of that epoch. Evaluation clips
+    /// do not depend on it. It changes which clips every later step sees, so a resume cannot change it.
+    #[serde(default)]
+    pub last_batch: LastBatch,
     /// Decode threads of the loader.
     #[serde(default = "default_threads")]
     pub threads: usize,
@@ -266,6 +288,18 @@ pub enum RunConfigError {
         /// Why.
         reason: String,
     },
+    /// A config written by a newer avdc.
+    #[error(
+        "{path}: config version {found} is newer than this avdc's ({supported}); use the avdc that wrote it or a newer one"
+    )]
+    FutureVersion {
+        /// The file (or, for a resume check, the run folder).
+        path: PathBuf,
+        /// The file's `version`.
+        found: u32,
+        /// [`RunConfig::VERSION`].
+        supported: u32,
+    },
     /// A resume tried to change a setting that defines the saved weights.
     #[error(
         "cannot change `{key}` when resuming run {run}: it defines the saved weights (start a new run, or fine-tune from this one with avdc-finetune)"
@@ -288,12 +322,120 @@ fn absolute(p: &Path) -> PathBuf {
     }
 }
 
+/// Upgrades a config table of version `from` to [`RunConfig::VERSION`] (module docs), in place.
+fn upgrade_table(table: &mut toml::Table, from: u32) {
+    if from < 1
+        && let Some(toml::Value::Table(data)) = table.get_mut("data")
+    {
+        data.insert(
+            "last_batch".into(),
+            toml::Value::String(LastBatch::Short.as_str().into()),
+        );
+    }
+    table.insert(
+        "version".into(),
+        toml::Value::Integer(i64::from(RunConfig::VERSION)),
+    );
+}
+
+/// The `version` of a config table (`missing` when it has none); a newer one than this code's is an error.
+fn table_version(table: &toml::Table, missing: u32, what: &Path) -> Result<u32, RunConfigError> {
+    let version = match table.get("version") {
+        None => missing,
+        Some(toml::Value::Integer(v)) => u32::try_from(*v).map_err(|_| {
+            RunConfigError::Load(cfgload::ConfigError::Invalid {
+                what: what.display().to_string(),
+                message: format!("`version` = {v} is not a version number"),
+            })
+        })?,
+        Some(other) => {
+            return Err(RunConfigError::Load(cfgload::ConfigError::Invalid {
+                what: what.display().to_string(),
+                message: format!("`version` must be an integer, not {other}"),
+            }));
+        }
+    };
+    if version > RunConfig::VERSION {
+        return Err(RunConfigError::FutureVersion {
+            path: what.to_path_buf(),
+            found: version,
+            supported: RunConfig::VERSION,
+        });
+    }
+    Ok(version)
+}
+
 impl RunConfig {
-    /// Loads a preset file with overrides and checks it.
+    /// The config version this code writes (module docs).
+    pub const VERSION: u32 = 1;
+
+    /// Loads a preset file (`configs/*.toml`, a user's `--config`) with overrides and checks it. Without
+    /// `version` it is a file for this code: today's defaults apply.
     pub fn load(path: &Path, sets: &[String]) -> Result<RunConfig, RunConfigError> {
-        let c: RunConfig = cfgload::load(path, sets)?;
+        Self::load_versioned(path, sets, Self::VERSION)
+    }
+
+    /// Loads a saved config (a run folder's or a checkpoint's `config.toml`) with overrides and checks it.
+    /// Without `version` it was written before versions existed (version 0) and is upgraded with what that
+    /// code did (module docs) before the overrides apply.
+    pub fn load_saved(path: &Path, sets: &[String]) -> Result<RunConfig, RunConfigError> {
+        Self::load_versioned(path, sets, 0)
+    }
+
+    /// [`RunConfig::load_saved`] of a saved config's text (a checkpoint's `config.toml` read from memory);
+    /// `what` names it in errors.
+    pub fn parse_saved(text: &str, what: &Path) -> Result<RunConfig, RunConfigError> {
+        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            RunConfigError::Load(cfgload::ConfigError::Invalid {
+                what: what.display().to_string(),
+                message: e.to_string(),
+            })
+        })?;
+        Self::from_versioned_table(table, &[], 0, what)
+    }
+
+    fn load_versioned(
+        path: &Path,
+        sets: &[String],
+        missing: u32,
+    ) -> Result<RunConfig, RunConfigError> {
+        let table = cfgload::read_table(path)?;
+        Self::from_versioned_table(table, sets, missing, path)
+    }
+
+    fn from_versioned_table(
+        mut table: toml::Table,
+        sets: &[String],
+        missing: u32,
+        what: &Path,
+    ) -> Result<RunConfig, RunConfigError> {
+        let version = table_version(&table, missing, what)?;
+        upgrade_table(&mut table, version);
+        cfgload::apply_overrides(&mut table, sets)?;
+        let c: RunConfig = cfgload::from_table(table, &what.display().to_string())?;
         c.validate()?;
         Ok(c)
+    }
+
+    /// This config brought to [`RunConfig::VERSION`]: a config deserialised without the version upgrade (its
+    /// `version` is then what the file said, 0 when it said nothing) means what its version's code did. The
+    /// caller has refused a newer version.
+    fn upgraded(&self) -> Result<RunConfig, RunConfigError> {
+        if self.version >= Self::VERSION {
+            return Ok(self.clone());
+        }
+        let mut table = match toml::Value::try_from(self) {
+            Ok(toml::Value::Table(t)) => t,
+            Ok(_) => toml::Table::new(),
+            Err(e) => {
+                return Err(RunConfigError::Load(cfgload::ConfigError::Invalid {
+                    what: "resolved config".into(),
+                    message: e.to_string(),
+                }));
+            }
+        };
+        upgrade_table(&mut table, self.version);
+        Ok(cfgload::from_table(table, "resolved config")?)
     }
 
     /// This config with `key=value` overrides applied (and checked).
@@ -332,6 +474,16 @@ impl RunConfig {
 
     /// Checks that the sections agree with each other.
     pub fn validate(&self) -> Result<(), RunConfigError> {
+        if self.version != Self::VERSION {
+            return Err(RunConfigError::Inconsistent {
+                key: "version",
+                reason: format!(
+                    "{} but this avdc reads configs of version {} (older saved ones are upgraded when read)",
+                    self.version,
+                    Self::VERSION
+                ),
+            });
+        }
         let frames = self.data.sampler.frames();
         if frames != self.model.sample_per_seq {
             return Err(RunConfigError::Inconsistent {
@@ -403,9 +555,22 @@ impl RunConfig {
         Ok(())
     }
 
-    /// Checks a resume: `self` is the saved config, `new` the saved config with the resume's overrides.
+    /// Checks a resume: `self` is the saved config, `new` the saved config with the resume's overrides. Both
+    /// are compared at [`RunConfig::VERSION`] ([`RunConfig::upgraded`]), so a checkpoint's config saved by older
+    /// code, read without the upgrade, matches the run's upgraded one.
     pub fn check_resume(&self, new: &RunConfig, run: &Path) -> Result<(), RunConfigError> {
-        for key in cfgload::changed_keys(self, new) {
+        let future = |c: &RunConfig| RunConfigError::FutureVersion {
+            path: run.to_path_buf(),
+            found: c.version,
+            supported: Self::VERSION,
+        };
+        for c in [self, new] {
+            if c.version > Self::VERSION {
+                return Err(future(c));
+            }
+        }
+        let (old, new) = (self.upgraded()?, new.upgraded()?);
+        for key in cfgload::changed_keys(&old, &new) {
             let allowed = RESUMABLE_KEYS
                 .iter()
                 .any(|k| key == *k || key.starts_with(&format!("{k}.")));
@@ -419,7 +584,9 @@ impl RunConfig {
         Ok(())
     }
 
-    /// sha256 of the resolved config.
+    /// sha256 of the resolved config, as this code serialises it (so with its `version`): what a checkpoint
+    /// records as `config_hash` beside the `config.toml` it holds. Nothing refuses a resume on it; the resume
+    /// rule is [`RunConfig::check_resume`], on the configs themselves.
     pub fn hash(&self) -> String {
         cfgload::hash(self)
     }

@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use avdc_datasets::integrity::CheckReport;
-use avdc_datasets::loader::{Batch, BatchBuilder, Cursor, Loader, LoaderConfig, LoaderError};
+use avdc_datasets::loader::{
+    Batch, BatchBuilder, Cursor, LastBatch, Loader, LoaderConfig, LoaderError,
+};
 use avdc_datasets::{Dataset, Manifest, ShardError};
 
 use super::TrainError;
@@ -91,6 +93,7 @@ pub fn train_videos(n: usize, every: usize) -> Vec<usize> {
 pub fn loader_config(cfg: &RunConfig) -> LoaderConfig {
     let mut l = LoaderConfig::new(cfg.data.sampler, cfg.data.preprocess, cfg.train.batch_size);
     l.seed = cfg.train.seed;
+    l.last_batch = cfg.data.last_batch;
     l.threads = cfg.data.threads.max(1);
     l.prefetch = cfg.data.prefetch.max(1);
     l.cache_bytes = cfg.data.cache_mb << 20;
@@ -130,6 +133,9 @@ pub fn eval_batches(
     l.random_draws = random_draws;
     l.seed = seed;
     l.batch_size = batch.max(1);
+    // Evaluation clips do not follow `data.last_batch`: passes end at each epoch's end as they always did, so a
+    // report's clips are the same for every training setting.
+    l.last_batch = LastBatch::Short;
     let mut b = BatchBuilder::new(dataset, &l)?;
     let mut out: Vec<Batch> = Vec::new();
     let mut cursor = Cursor::default();

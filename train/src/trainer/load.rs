@@ -88,15 +88,10 @@ pub fn open_checkpoint(
         .files
         .get("config.toml")
         .ok_or_else(|| bad("config.toml is missing".into()))?;
-    let table: toml::Table = std::str::from_utf8(cfg_text)
-        .map_err(|e| bad(format!("config.toml: {e}")))?
-        .parse()
-        .map_err(|e| bad(format!("config.toml: {e}")))?;
-    let config: RunConfig = avdc_checkpoints::config::from_table(
-        table,
-        &ck.info.path.join("config.toml").display().to_string(),
-    )
-    .map_err(|e| bad(e.to_string()))?;
+    // A saved config: one written before config versions is upgraded to what its code did.
+    let text = std::str::from_utf8(cfg_text).map_err(|e| bad(format!("config.toml: {e}")))?;
+    let config = RunConfig::parse_saved(text, &ck.info.path.join("config.toml"))
+        .map_err(|e| bad(e.to_string()))?;
     let state: TrainState =
         serde_json::from_value(ck.state.clone()).map_err(|e| bad(format!("state: {e}")))?;
     let bytes = ck

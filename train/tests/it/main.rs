@@ -1,6 +1,7 @@
 //! The integration tests of `avdc-train` as one test binary: each module below was a binary of its own, and
 //! one binary links the crate and its dependencies once instead of once per file (the cold test build).
 
+mod config_versions;
 mod diffusion_fixtures;
 mod golden_diffusion_sampling;
 mod golden_diffusion_schedule;
