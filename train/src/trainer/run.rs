@@ -110,8 +110,8 @@ fn resolve_config(opts: &TrainOptions) -> Result<(RunConfig, bool), TrainError> 
         if !opts.resume {
             return Err(TrainError::RunExists(opts.run.clone()));
         }
-        let base = RunConfig::load(&saved, &[])?;
-        let mut new = RunConfig::load(&saved, &opts.sets)?;
+        let base = RunConfig::load_saved(&saved, &[])?;
+        let mut new = RunConfig::load_saved(&saved, &opts.sets)?;
         new.absolutize();
         base.check_resume(&new, &opts.run)?;
         Ok((new, true))
