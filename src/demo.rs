@@ -207,7 +207,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
 
     // 5. A sample video from a held-out first frame.
     let ds = Dataset::open(&data)?;
-    let run_cfg = avdc_train::trainer::RunConfig::load(&run.join("config.toml"), &[])?;
+    let run_cfg = avdc_train::trainer::RunConfig::load_saved(&run.join("config.toml"), &[])?;
     let held = avdc_train::trainer::data::holdout_videos(ds.len(), run_cfg.data.holdout_every);
     let v = held.first().copied().unwrap_or(0);
     let first = ds.decode_frame(v, 0)?;
@@ -222,13 +222,15 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
         image: frame_png.clone(),
         text: task.clone(),
         out: gif.clone(),
+        n: 1,
+        truth: None,
         steps: None,
         guidance: None,
         weights: WeightsChoice::Ema,
         seed: 0,
         device: device.clone(),
     })?;
-    files.extend([frame_png, s.gif.clone(), s.png.clone()]);
+    files.extend([frame_png, s.gif.clone(), s.png.clone(), s.record.clone()]);
 
     // 6. The loss curve.
     let losses = read_losses(&run.join("metrics.csv"))?;

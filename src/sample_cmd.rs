@@ -1,4 +1,5 @@
-//! `avdc-sample`: the front end of [`avdc_train::trainer::sample`], in its own module beside `avdc-eval`'s.
+//! `avdc-sample`: the front end of [`avdc_train::trainer::sample`], in its own module beside `avdc-eval`'s:
+//! `--n K` draws (seeds `--seed` to `--seed + K − 1`) of one first frame and text as a grid PNG and GIF.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -8,14 +9,14 @@ use avdc_train::trainer::parse_device;
 use avdc_train::trainer::sample::{SampleOptions, sample};
 
 use crate::exit;
-use crate::train_cmd::{DeviceArg, HELP, guidance_arg, report, weights_arg};
+use crate::train_cmd::{DeviceArg, HELP, guidance_arg, positive_arg, report, weights_arg};
 
 /// `avdc-sample` arguments.
 #[derive(Debug, clap::Parser)]
 #[command(
     name = "avdc-sample",
     version,
-    about = "Generate one video from a first frame and a task text (GIF + PNG strip)",
+    about = "Generate videos from a first frame and a task text: a grid of --n draws (PNG + GIF, a row per draw, ground truth on top when given)",
     after_help = HELP
 )]
 pub struct SampleArgs {
@@ -28,9 +29,17 @@ pub struct SampleArgs {
     /// Task text, e.g. "door open".
     #[arg(long)]
     pub text: String,
-    /// Output GIF; a PNG strip is written beside it.
+    /// Output: `grid.png` (its GIF is written beside it as grid.gif) or `video.gif` (its PNG beside it); the
+    /// record of the draws (checkpoint, sampler, each row's seed) goes to the same name with .json.
     #[arg(long)]
     pub out: PathBuf,
+    /// Draws: one row each, noise seeds --seed, --seed + 1, ... (row i is what `--n 1 --seed <seed + i>` gives).
+    #[arg(long, default_value_t = 1, value_parser = positive_arg)]
+    pub n: usize,
+    /// Ground truth: a folder of the clip's frames (PNG/JPEG, in name order; all T, or the T - 1 after
+    /// --image), drawn as the top row.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
     /// Sampling steps, 1 up to the run's diffusion.timesteps (DDIM below it, DDPM at it). Default: the run's
     /// sample.steps, else diffusion.sampling_timesteps.
     #[arg(long)]
@@ -41,7 +50,7 @@ pub struct SampleArgs {
     /// `ema` (default) or `online`.
     #[arg(long, default_value = "ema", value_parser = weights_arg)]
     pub weights: WeightsChoice,
-    /// Noise seed.
+    /// Noise seed of the first draw.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Device.
@@ -63,6 +72,8 @@ pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
                 image: a.image.clone(),
                 text: a.text.clone(),
                 out: a.out.clone(),
+                n: a.n,
+                truth: a.truth.clone(),
                 steps: a.steps,
                 guidance: a.guidance,
                 weights: a.weights,
@@ -70,10 +81,17 @@ pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
                 device: parse_device(&a.device.device)?,
             })?;
             println!(
-                "wrote {} and {} ({} generated frames; text encoder: {})",
-                f.gif.display(),
+                "wrote {}, {} and {} ({} draws of {} generated frames, seeds {}; text encoder: {})",
                 f.png.display(),
+                f.gif.display(),
+                f.record.display(),
+                f.seeds.len(),
                 f.frames,
+                f.seeds
+                    .iter()
+                    .map(u64::to_string)
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 f.text_encoder
             );
             Ok(exit::OK)
