@@ -105,6 +105,7 @@ fn eval_at(
         seed: 7,
         batch: 8,
         device: device.clone(),
+        eval_set: None,
     })?)
 }
 

@@ -1,28 +1,53 @@
 //! `avdc-eval`: the front end of [`avdc_train::trainer::eval`]. Its own module so that the evaluation's flags,
 //! reports and tables live in one place, apart from the training tools.
+//!
+//! One checkpoint: the report goes to `OUT/step-<N>.json` and `OUT/step-<N>.md` (OUT defaults to `RUN/eval`)
+//! and, with `--json`, to stdout; the clips are `--eval-set`, else `OUT/eval-set.json`, else drawn and written
+//! there. `--checkpoints` sweeps a run's kept checkpoints into the same folder
+//! ([`avdc_train::trainer::eval::sweep`]).
 
 use std::ffi::OsString;
 use std::path::PathBuf;
 
 use anyhow::anyhow;
 use avdc_train::trainer::ablate::EvalPoint;
-use avdc_train::trainer::eval::{EvalOptions, evaluate};
+use avdc_train::trainer::eval::metrics::{definitions_help, fmt_value};
+use avdc_train::trainer::eval::report::evaluate_into;
+use avdc_train::trainer::eval::sweep::{Selection, SweepOptions, sweep};
+use avdc_train::trainer::eval::{EvalOptions, EvalReport};
 use avdc_train::trainer::load::WeightsChoice;
 use avdc_train::trainer::parse_device;
 
 use crate::exit;
 use crate::train_cmd::{DeviceArg, HELP, guidance_arg, positive_arg, report, weights_arg};
 
+fn long_help() -> String {
+    format!(
+        "{}\nReport folder (--out, default RUN/eval): step-<N>.json (every metric at the last frame and averaged \
+over frames, overall, per task and per frame, with the run, checkpoint step, weights, sampler, seeds, eval-set \
+digest, text encoder, metric definitions and tool version: byte-identical for the same command apart from \
+`timing`), step-<N>.md (per-task table), eval-set.json (the clips, when drawn); with --checkpoints also \
+eval-sweep.csv (step,metric,mean,stderr,n), eval-sweep.json (its settings) and \
+eval-sweep-{{mse,psnr,ssim}}.{{png,svg}}.\n\n{HELP}",
+        definitions_help()
+    )
+}
+
+fn selection_arg(s: &str) -> Result<Selection, String> {
+    Selection::parse(s)
+}
+
 /// `avdc-eval` arguments.
 #[derive(Debug, clap::Parser)]
 #[command(
     name = "avdc-eval",
     version,
-    about = "Last-frame MSE (paper appendix E) of a run or checkpoint on a dataset's held-out clips",
-    after_help = HELP
+    about = "Last-frame MSE (paper appendix E), per-frame MSE, PSNR and SSIM of a run's checkpoint(s) on frozen held-out clips",
+    after_help = HELP,
+    after_long_help = long_help()
 )]
 pub struct EvalArgs {
-    /// Run folder (its newest valid checkpoint).
+    /// Run folder (its newest valid checkpoint; with --checkpoints, the kept ones).
     #[arg(long, conflicts_with = "checkpoint")]
     pub run: Option<PathBuf>,
     /// Checkpoint folder (RUN/checkpoints/<step>).
@@ -31,8 +56,12 @@ pub struct EvalArgs {
     /// Dataset folder (the run's training dataset → its held-out split; another dataset → all of it).
     #[arg(long)]
     pub data: PathBuf,
-    /// Videos to generate.
-    #[arg(long, default_value_t = 32)]
+    /// A frozen eval set (`avdc-data eval-set`, or an eval-set.json an earlier evaluation wrote): exactly these
+    /// clips; a dataset with other videos is refused.
+    #[arg(long, conflicts_with = "samples")]
+    pub eval_set: Option<PathBuf>,
+    /// Clips to draw (with --seed) when no eval set is given or found in --out.
+    #[arg(long, default_value_t = 32, value_parser = positive_arg)]
     pub samples: usize,
     /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps, else diffusion.sampling_timesteps.
     #[arg(long)]
@@ -40,17 +69,24 @@ pub struct EvalArgs {
     /// Classifier-free guidance weight (a finite float). Default: the run's sample.guidance.
     #[arg(long, value_parser = guidance_arg)]
     pub guidance: Option<f64>,
-    /// `ema` (default) or `online`.
+    /// `ema` (default, what the original samples with) or `online`.
     #[arg(long, default_value = "ema", value_parser = weights_arg)]
     pub weights: WeightsChoice,
-    /// Seed of the clip draws and the noise.
+    /// Seed of the noise (batch i: seed + i), and of the clip draw when the set is drawn.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Videos per batch (1 or more).
+    /// Videos per batch (1 or more; part of the noise rule, so keep it to reproduce a report).
     #[arg(long, default_value_t = 8, value_parser = positive_arg)]
     pub batch: usize,
-    /// JSON output.
+    /// Report folder. Default: RUN/eval of the evaluated run.
     #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Sweep the run's kept checkpoints: `all`, `every:N` (steps that are multiples of N) or a list of steps
+    /// (`100,200,400`). Resumable: steps already in OUT/eval-sweep.csv are skipped. Needs --run.
+    #[arg(long, value_parser = selection_arg, requires = "run")]
+    pub checkpoints: Option<Selection>,
+    /// Also print the report JSON on stdout (one checkpoint).
+    #[arg(long, conflicts_with = "checkpoints")]
     pub json: bool,
     /// Device.
     #[command(flatten)]
@@ -65,6 +101,48 @@ fn parse_sampling(s: &str) -> anyhow::Result<usize> {
         .and_then(|k| k.parse().ok())
         .filter(|&k: &usize| k >= 1)
         .ok_or_else(|| anyhow!("--sampling must be ddim:K (K >= 1) or ddpm, not {s:?}"))
+}
+
+fn weights_name(w: WeightsChoice) -> &'static str {
+    match w {
+        WeightsChoice::Ema => "EMA",
+        WeightsChoice::Online => "online",
+    }
+}
+
+fn print_report(r: &EvalReport) {
+    let o = &r.overall;
+    println!(
+        "step {}: last-frame MSE {}, PSNR {} dB, SSIM {} (n = {}; {} weights, {} {} steps, guidance {})",
+        r.step,
+        o.mse_last.display(5),
+        o.psnr_frames.display(2),
+        o.ssim_frames.display(4),
+        r.n,
+        weights_name(r.weights),
+        r.sampler.kind.to_uppercase(),
+        r.sampler.steps,
+        r.sampler.guidance
+    );
+    println!(
+        "clips: {} (eval set {})",
+        r.eval_set.videos,
+        &r.eval_set.digest[..16.min(r.eval_set.digest.len())]
+    );
+    println!("text encoder: {}", r.text_encoder);
+    println!(
+        "  {:<28} {:>3}  {:<22} {:<18} SSIM",
+        "task", "n", "last-frame MSE", "PSNR (dB)"
+    );
+    for (task, m) in &r.per_task {
+        println!(
+            "  {task:<28} {:>3}  {:<22} {:<18} {}",
+            m.n,
+            m.mse_last.display(5),
+            m.psnr_frames.display(2),
+            m.ssim_frames.display(4)
+        );
+    }
 }
 
 /// `avdc-eval`.
@@ -82,7 +160,10 @@ pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
                 .or_else(|| a.checkpoint.clone())
                 .ok_or_else(|| anyhow!("give --run DIR or --checkpoint DIR"))?;
             let steps = a.sampling.as_deref().map(parse_sampling).transpose()?;
-            let r = evaluate(&EvalOptions {
+            let out = a.out.clone().unwrap_or_else(|| {
+                avdc_train::trainer::data::run_folder_of(&checkpoint).join("eval")
+            });
+            let opts = EvalOptions {
                 checkpoint,
                 data: a.data.clone(),
                 samples: a.samples,
@@ -92,42 +173,82 @@ pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
                 seed: a.seed,
                 batch: a.batch,
                 device: parse_device(&a.device.device)?,
-            })?;
-            if a.json {
-                println!("{}", serde_json::to_string_pretty(&r)?);
-            } else {
-                println!(
-                    "last-frame MSE {:.5} ± {:.5} (n = {}, step {}, {} weights, {} sampling steps, guidance {})",
-                    r.mse_mean,
-                    r.mse_stderr,
-                    r.n,
-                    r.step,
-                    if a.weights == WeightsChoice::Ema {
-                        "EMA"
+                eval_set: a.eval_set.clone(),
+            };
+            if let Some(select) = &a.checkpoints {
+                let s = sweep(&SweepOptions {
+                    eval: opts,
+                    out: out.clone(),
+                    select: select.clone(),
+                })?;
+                let list = |v: &[u64]| {
+                    if v.is_empty() {
+                        "none".to_string()
                     } else {
-                        "online"
-                    },
-                    r.sampling_steps,
-                    r.guidance
+                        v.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+                    }
+                };
+                println!(
+                    "evaluated steps: {}; already in the CSV: {}",
+                    list(&s.evaluated),
+                    list(&s.skipped)
                 );
-                println!("clips: {}", r.split);
-                println!("text encoder: {}", r.text_encoder);
-                for (task, m) in &r.per_task {
-                    println!("  {task:<28} {:.5} ± {:.5} (n = {})", m.mean, m.stderr, m.n);
+                for (step, why) in &s.failed {
+                    println!("not evaluated (tried again next time): step {step}: {why}");
                 }
+                println!("wrote {}", s.csv.display());
+                for p in &s.plots {
+                    println!("wrote {}", p.display());
+                }
+                return Ok(exit::OK);
+            }
+            let (r, files) = evaluate_into(&opts, &out)?;
+            if a.json {
+                print!("{}", avdc_train::trainer::eval::report::to_json(&r));
+                eprintln!(
+                    "avdc-eval: wrote {} and {}{}",
+                    files.json.display(),
+                    files.markdown.display(),
+                    if files.drew_set {
+                        format!(" (clips: {})", files.eval_set.display())
+                    } else {
+                        String::new()
+                    }
+                );
+            } else {
+                print_report(&r);
+                println!("wrote {}", files.json.display());
+                println!("wrote {}", files.markdown.display());
+                println!(
+                    "clips: {}{}",
+                    files.eval_set.display(),
+                    if files.drew_set { " (drawn now)" } else { "" }
+                );
             }
             Ok(exit::OK)
         })(),
     )
 }
 
-/// `avdc-ablate`'s results table: one row per evaluation of an arm.
+/// `avdc-ablate`'s results table: one row per evaluation of an arm (PSNR and SSIM: means over the predicted
+/// frames; `-` for evaluations written by earlier versions, which had none).
 pub(crate) fn ablate_table(rows: &[(String, EvalPoint)]) -> String {
-    let mut s = String::from("arm      step  mse_mean   mse_stderr  n\n");
+    let opt = |v: Option<f64>, d: usize| v.map_or_else(|| "-".to_string(), |x| fmt_value(x, d));
+    let mut s = format!(
+        "{:<8} {:>5}  {:<10} {:<10}  {:>3}  {:<8} {:<8}  {:<7} {}\n",
+        "arm", "step", "mse_mean", "mse_stderr", "n", "psnr", "psnr_se", "ssim", "ssim_se"
+    );
     for (arm, p) in rows {
         s += &format!(
-            "{arm:<8} {:>5}  {:.6}  {:.6}    {}\n",
-            p.step, p.mse_mean, p.mse_stderr, p.n
+            "{arm:<8} {:>5}  {:<10} {:<10}  {:>3}  {:<8} {:<8}  {:<7} {}\n",
+            p.step,
+            fmt_value(p.mse_mean, 6),
+            fmt_value(p.mse_stderr, 6),
+            p.n,
+            opt(p.psnr_mean, 2),
+            opt(p.psnr_stderr, 2),
+            opt(p.ssim_mean, 4),
+            opt(p.ssim_stderr, 4)
         );
     }
     s

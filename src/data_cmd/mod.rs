@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod embed_text;
+pub mod eval_set;
 pub mod export;
 pub mod export_lerobot;
 pub mod list;
@@ -37,6 +38,8 @@ pub enum Command {
     Merge(merge::MergeArgs),
     /// Print (and with --out draw) the clips the loader would train on.
     Sample(sample::SampleArgs),
+    /// Freeze the clips an evaluation scores (video ids, frame indices, crops, dataset digest) into a file.
+    EvalSet(eval_set::EvalSetArgs),
     /// Encode every distinct task text once with a frozen text encoder into the dataset's text cache.
     EmbedText(embed_text::EmbedTextArgs),
     /// Write the dataset as a LeRobot v3.0 dataset (needs ffmpeg).
@@ -76,6 +79,7 @@ pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
         Command::Verify(a) => verify::run(a),
         Command::Merge(a) => merge::run(a),
         Command::Sample(a) => sample::run(a),
+        Command::EvalSet(a) => eval_set::run(a),
         Command::EmbedText(a) => embed_text::run(a),
         Command::ExportLerobot(a) => export_lerobot::run(a),
         Command::Bench(a) => bench::run(a),

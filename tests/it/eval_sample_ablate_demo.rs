@@ -60,7 +60,7 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
     let tasks = j["per_task"].as_object().expect("per_task");
     assert!(!tasks.is_empty(), "{j}");
     for (task, v) in tasks {
-        let m = v["mean"]
+        let m = v["mse_last"]["mean"]
             .as_f64()
             .unwrap_or_else(|| panic!("per_task.{task}: {v}"));
         assert!((0.0..=1.0).contains(&m), "{task}: {v}");
@@ -142,7 +142,10 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
 fn read_results(dir: &Path) -> Vec<Vec<String>> {
     let t = std::fs::read_to_string(dir.join("results.csv")).unwrap();
     let mut lines = t.lines();
-    assert_eq!(lines.next(), Some("arm,step,mse_mean,mse_stderr,n"));
+    assert_eq!(
+        lines.next(),
+        Some("arm,step,mse_mean,mse_stderr,n,psnr_mean,psnr_stderr,ssim_mean,ssim_stderr")
+    );
     lines
         .map(|l| l.split(',').map(String::from).collect())
         .collect()
@@ -219,12 +222,20 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
         .collect();
     assert_eq!(keys, want, "rows: {rows:?}");
     for r in &rows {
-        assert_eq!(r.len(), 5, "{r:?}");
+        assert_eq!(r.len(), 9, "{r:?}");
         let m: f64 = r[2].parse().unwrap();
         let se: f64 = r[3].parse().unwrap();
         assert!((0.0..=1.0).contains(&m) && se >= 0.0, "{r:?}");
         assert_eq!(r[4], "2", "{r:?}");
+        // PSNR of an MSE in (0, 1] is positive; SSIM lies in [-1, 1].
+        let psnr: f64 = r[5].parse().unwrap();
+        let ssim: f64 = r[7].parse().unwrap();
+        assert!(psnr > 0.0 && psnr.is_finite(), "{r:?}");
+        assert!((-1.0..=1.0).contains(&ssim), "{r:?}");
+        assert!(r[6].parse::<f64>().unwrap() >= 0.0 && r[8].parse::<f64>().unwrap() >= 0.0);
     }
+    // The printed table has the same columns.
+    assert!(t.contains("psnr") && t.contains("ssim"), "{t}");
     // Each arm is an ordinary run folder with the other conditioning.
     for (arm, cond) in [("cat_c", "cat_c"), ("cat_t", "cat_t")] {
         let cfg = std::fs::read_to_string(out.join(arm).join("config.toml")).unwrap();

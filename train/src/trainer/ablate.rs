@@ -4,8 +4,10 @@
 //! time axis); `text-encoder` trains the `clip` and `t5` arms. Both arms share the preset, the seed (so the same
 //! initial draws and data order), the data and the step budget. Each arm is an ordinary run folder `OUT/<arm>`
 //! (usable with `avdc-eval --run`); every `eval_every` steps the arm is evaluated with [`super::eval`] (last-frame
-//! MSE, same clips and noise for both arms) and the result appended to `OUT/<arm>/evals.json`. `OUT/results.csv`
-//! (`arm,step,mse_mean,mse_stderr,n`) and `OUT/plot.png` / `OUT/plot.svg` (MSE vs step with standard-error bars,
+//! MSE, and PSNR and SSIM averaged over the predicted frames; same clips and noise for both arms) and the result
+//! appended to `OUT/<arm>/evals.json`. `OUT/results.csv`
+//! (`arm,step,mse_mean,mse_stderr,n,psnr_mean,psnr_stderr,ssim_mean,ssim_stderr`; the first five columns are
+//! those of earlier versions, so readers of them keep working) and `OUT/plot.png` / `OUT/plot.svg` (MSE vs step with standard-error bars,
 //! one line per arm, like Figure 12) are redrawn from those files at the end of every invocation. A time budget
 //! or a signal stops at a step boundary; the next invocation picks up where it stopped; re-running a finished
 //! ablation only redraws the outputs.
@@ -99,6 +101,45 @@ pub struct EvalPoint {
     pub mse_stderr: f64,
     /// Videos generated.
     pub n: usize,
+    /// Mean PSNR (dB) over the predicted frames, mean over clips (absent in files of earlier versions).
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "opt_f64")]
+    pub psnr_mean: Option<f64>,
+    /// Its standard error.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "opt_f64")]
+    pub psnr_stderr: Option<f64>,
+    /// Mean SSIM over the predicted frames, mean over clips.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "opt_f64")]
+    pub ssim_mean: Option<f64>,
+    /// Its standard error.
+    #[serde(default, skip_serializing_if = "Option::is_none", with = "opt_f64")]
+    pub ssim_stderr: Option<f64>,
+}
+
+/// `Option<f64>` in JSON with PSNR's `"inf"` ([`super::eval::metrics::ser_f64`]).
+mod opt_f64 {
+    use serde::{Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(x) => crate::trainer::eval::metrics::ser_f64(x, s),
+            None => s.serialize_none(),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        crate::trainer::eval::metrics::de_f64(d).map(Some)
+    }
+}
+
+impl EvalPoint {
+    /// A CSV field of an optional value: empty when absent, `inf` / `nan` spelled out.
+    fn field(v: Option<f64>) -> String {
+        match v {
+            None => String::new(),
+            Some(x) if x.is_finite() => format!("{x:.6e}"),
+            Some(x) => crate::trainer::eval::metrics::fmt_value(x, 0),
+        }
+    }
 }
 
 /// What an invocation did.
@@ -213,6 +254,7 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                     seed: 1234,
                     batch: 8,
                     device: opts.device.clone(),
+                    eval_set: None,
                 })?;
                 if !r.mse_mean.is_finite() {
                     return Err(TrainError::BadState {
@@ -228,6 +270,10 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                     mse_mean: r.mse_mean,
                     mse_stderr: r.mse_stderr,
                     n: r.n,
+                    psnr_mean: Some(r.overall.psnr_frames.mean),
+                    psnr_stderr: Some(r.overall.psnr_frames.stderr),
+                    ssim_mean: Some(r.overall.ssim_frames.mean),
+                    ssim_stderr: Some(r.overall.ssim_frames.stderr),
                 });
                 points.sort_by_key(|p| p.step);
                 let text =
@@ -286,14 +332,23 @@ fn write_outputs(
     finished: bool,
 ) -> Result<AblateSummary, TrainError> {
     let mut rows = Vec::new();
-    let mut csv = String::from("arm,step,mse_mean,mse_stderr,n\n");
+    let mut csv = String::from(
+        "arm,step,mse_mean,mse_stderr,n,psnr_mean,psnr_stderr,ssim_mean,ssim_stderr\n",
+    );
     let mut series = Vec::new();
     for arm in arms {
         let points = read_points(&opts.out.join(arm).join("evals.json"))?;
         for p in &points {
             csv.push_str(&format!(
-                "{arm},{},{:.6e},{:.6e},{}\n",
-                p.step, p.mse_mean, p.mse_stderr, p.n
+                "{arm},{},{:.6e},{:.6e},{},{},{},{},{}\n",
+                p.step,
+                p.mse_mean,
+                p.mse_stderr,
+                p.n,
+                EvalPoint::field(p.psnr_mean),
+                EvalPoint::field(p.psnr_stderr),
+                EvalPoint::field(p.ssim_mean),
+                EvalPoint::field(p.ssim_stderr)
             ));
             rows.push((arm.to_string(), *p));
         }

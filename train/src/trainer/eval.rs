@@ -1,28 +1,43 @@
-//! `avdc-eval`: the paper's appendix-E metric — mean squared error between the ground-truth last frame and the
-//! synthesized last frame, in [0, 1] pixel units, over N generated videos, with its standard error and per-task
-//! means (the original code has no metric at all, `docs/reference.md#evaluation`).
+//! `avdc-eval`: how well a checkpoint predicts held-out clips — the paper's appendix-E metric (mean squared
+//! error between the true and the synthesized last frame, in [0, 1] pixel units) and, beside it, per-frame MSE,
+//! PSNR and SSIM ([`metrics`]), each with its standard error, overall, per task and per frame position (the
+//! original code has no metric at all, `docs/reference.md#evaluation`).
 //!
-//! Clips: N clips of the held-out videos (see [`super::data`]): when `--data` is the run's training dataset its
-//! held-out split is used (all videos, with a note in the report, when the run holds none out); any other dataset
-//! is used whole. Clips are drawn epoch after epoch over those videos in a fixed order, each with a start frame
-//! and crop drawn from `(seed, epoch, item)`, and each video is generated with noise from `seed + batch index`:
-//! the same command gives the same numbers.
+//! Clips: a frozen [`set`] — given (`--eval-set`), or drawn from `seed` over the held-out videos when `--data`
+//! is the run's training dataset (all videos, with a note, when the run holds none out) and over every video of
+//! any other dataset. Noise: clips are generated in set order, `batch` at a time, batch `i` with noise seed
+//! `seed + i`. The [`EvalReport`] records all of it (checkpoint, weights, sampler, seeds, batch, set digest,
+//! text encoder, metric definitions, tool version), so the same command gives the same report, byte for byte
+//! apart from its `timing`; [`report`] writes it as JSON and a Markdown table, and [`sweep`] evaluates every
+//! kept checkpoint of a run on one set.
+
+pub mod metrics;
+pub mod report;
+pub mod set;
+pub mod sweep;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Instant;
 
+use avdc_datasets::Dataset;
 use burn::tensor::Device;
 use serde::Serialize;
 
 use super::TrainError;
 use super::config::RunConfig;
-use super::data::{eval_batches, holdout_videos};
-use super::generate::{generate, last_frame_mse};
-use super::load::{WeightsChoice, open_checkpoint};
+use super::generate::generate;
+use super::load::{LoadedModel, WeightsChoice, open_checkpoint};
 use super::progress::Progress;
 use super::text::build_embedder;
 use crate::diffusion::GaussianDiffusion;
+pub use metrics::MeanErr;
+use metrics::{ClipScores, FrameSummary, Scores, Summary, ser_f64};
+use set::{EvalSet, VideoChoice, select_videos};
+
+/// The `format` of an evaluation report.
+pub const REPORT_FORMAT: &str = "avdc-eval-report/1";
 
 /// How to evaluate.
 #[derive(Debug, Clone)]
@@ -31,7 +46,7 @@ pub struct EvalOptions {
     pub checkpoint: PathBuf,
     /// The dataset to evaluate on.
     pub data: PathBuf,
-    /// Number of generated videos.
+    /// Number of clips to draw when no `eval_set` is given.
     pub samples: usize,
     /// Sampling steps (`ddim:K` → K; `ddpm` → the diffusion's T).
     pub steps: Option<usize>,
@@ -39,72 +54,111 @@ pub struct EvalOptions {
     pub guidance: Option<f64>,
     /// EMA or online weights.
     pub weights: WeightsChoice,
-    /// Seed of the clip draws and the noise.
+    /// Seed of the noise, and of the clip draws when no `eval_set` is given.
     pub seed: u64,
     /// Videos generated per batch.
     pub batch: usize,
     /// The device.
     pub device: Device,
+    /// A frozen eval set file ([`set`]); `None` draws one.
+    pub eval_set: Option<PathBuf>,
 }
 
-/// Mean, standard error and count.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct MeanErr {
-    /// Mean.
-    pub mean: f64,
-    /// Standard error of the mean (sample std / √n; 0 when n < 2).
-    pub stderr: f64,
-    /// Count.
-    pub n: usize,
+/// The sampler of a report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SamplerInfo {
+    /// `ddim` (steps below the diffusion's timesteps) or `ddpm` (ancestral, every timestep).
+    pub kind: &'static str,
+    /// Sampling steps.
+    pub steps: usize,
+    /// The diffusion's timesteps `T`.
+    pub timesteps: usize,
+    /// DDIM's η (`diffusion.ddim_eta`; unused by DDPM).
+    pub eta: f64,
+    /// Classifier-free guidance weight (0 = off).
+    pub guidance: f64,
 }
 
-impl MeanErr {
-    /// Of a list of values.
-    pub fn of(v: &[f64]) -> MeanErr {
-        let n = v.len();
-        if n == 0 {
-            return MeanErr {
-                mean: f64::NAN,
-                stderr: f64::NAN,
-                n,
-            };
-        }
-        let mean = v.iter().sum::<f64>() / n as f64;
-        let stderr = if n > 1 {
-            let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-            (var / n as f64).sqrt()
-        } else {
-            0.0
-        };
-        MeanErr { mean, stderr, n }
-    }
+/// The seeds of a report.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Seeds {
+    /// Seed the eval set's clips were drawn with.
+    pub clips: u64,
+    /// Noise seed.
+    pub noise: u64,
+    /// Clips per batch.
+    pub batch: usize,
+    /// How the noise seeds follow from `noise` and `batch`.
+    pub rule: &'static str,
 }
 
-/// What `avdc-eval --json` prints.
+/// Which clips a report scored.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SetInfo {
+    /// [`EvalSet::digest`].
+    pub digest: String,
+    /// The set file, when the set was read from or written to one.
+    pub file: Option<PathBuf>,
+    /// Clips in the set.
+    pub clips: usize,
+    /// Which videos, in words.
+    pub videos: String,
+    /// The dataset's videos digest.
+    pub dataset_videos_digest: String,
+}
+
+/// Wall time of an evaluation: the only part of a report that differs between two runs of one command.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Timing {
+    /// Seconds from start to report.
+    pub seconds: f64,
+}
+
+/// An evaluation's report (what `avdc-eval --json` prints and `RUN/eval/step-N.json` holds).
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
-    /// Mean last-frame MSE.
-    pub mse_mean: f64,
-    /// Its standard error.
-    pub mse_stderr: f64,
-    /// Generated videos.
-    pub n: usize,
-    /// Per-task means.
-    pub per_task: BTreeMap<String, MeanErr>,
-    /// Checkpoint step.
-    pub step: u64,
+    /// [`REPORT_FORMAT`].
+    pub format: &'static str,
+    /// `avdc <version>`.
+    pub tool: String,
+    /// The run folder.
+    pub run: PathBuf,
     /// The checkpoint folder.
     pub checkpoint: PathBuf,
+    /// Checkpoint step.
+    pub step: u64,
     /// `ema` or `online`.
     pub weights: WeightsChoice,
-    /// Sampling steps used.
-    pub sampling_steps: usize,
-    /// Guidance weight used.
-    pub guidance: f64,
-    /// Which videos were evaluated, in words.
-    pub split: String,
+    /// The sampler.
+    pub sampler: SamplerInfo,
+    /// The seeds.
+    pub seeds: Seeds,
+    /// The dataset folder.
+    pub data: PathBuf,
+    /// The clips.
+    pub eval_set: SetInfo,
     /// Text encoder identity.
     pub text_encoder: String,
+    /// The device.
+    pub device: String,
+    /// Metric definitions ([`metrics::DEFINITIONS`]).
+    pub metrics: BTreeMap<String, String>,
+    /// Clips scored.
+    pub n: usize,
+    /// Mean last-frame MSE (the paper's number; = `overall.mse_last.mean`).
+    #[serde(serialize_with = "ser_f64")]
+    pub mse_mean: f64,
+    /// Its standard error.
+    #[serde(serialize_with = "ser_f64")]
+    pub mse_stderr: f64,
+    /// Every metric over every clip.
+    pub overall: Summary,
+    /// Every metric per task.
+    pub per_task: BTreeMap<String, Summary>,
+    /// MSE, PSNR and SSIM per predicted-frame position.
+    pub per_frame: Vec<FrameSummary>,
+    /// Wall time.
+    pub timing: Timing,
 }
 
 fn same_dir(a: &Path, b: &Path) -> bool {
@@ -153,78 +207,82 @@ pub fn check_guidance(guidance: Option<f64>) -> Result<(), TrainError> {
 
 /// Runs the evaluation.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, TrainError> {
+    evaluate_with_set(opts).map(|(r, _)| r)
+}
+
+/// Refuses option values that cannot work, before anything is opened: no batch, a non-finite guidance.
+pub fn check_options(opts: &EvalOptions) -> Result<(), TrainError> {
     if opts.batch == 0 {
         return Err(TrainError::Usage {
             flag: "--batch",
             reason: "0 videos per batch: the valid range is 1 or more".into(),
         });
     }
-    check_guidance(opts.guidance)?;
+    check_guidance(opts.guidance)
+}
+
+/// Opens the checkpoint to evaluate and checks the options against its config.
+pub fn open_for_eval(opts: &EvalOptions) -> Result<LoadedModel, TrainError> {
+    check_options(opts)?;
     let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
     warn_skipped(&loaded.skipped);
-    let cfg = &loaded.config;
-    check_steps("--sampling", opts.steps, cfg)?;
+    check_steps("--sampling", opts.steps, &loaded.config)?;
+    Ok(loaded)
+}
+
+/// Opens the dataset `data` for an evaluation of `loaded` (checked against its manifest, with the run's
+/// checksum cache when the checkpoint belongs to a run folder).
+pub fn open_eval_dataset(loaded: &LoadedModel, data: &Path) -> Result<Arc<Dataset>, TrainError> {
     let run = super::data::run_folder_of(&loaded.checkpoint);
     let cache = run.join(super::data::DATASET_CHECKS_FILE);
     let (dataset, _) = super::data::open_dataset(
-        &opts.data,
+        data,
         run.join("config.toml").is_file().then_some(cache.as_path()),
-        super::data::hash_threads(cfg),
+        super::data::hash_threads(&loaded.config),
     )?;
-    let dataset = Arc::new(dataset);
-    let n_videos = dataset.len();
-    let (videos, split) = if same_dir(&opts.data, &cfg.data.path) {
-        let h = holdout_videos(n_videos, cfg.data.holdout_every);
-        if h.is_empty() {
-            (
-                (0..n_videos).collect::<Vec<_>>(),
-                "all videos of the training dataset (the run holds none out: this measures fit, not generalisation)".to_string(),
-            )
-        } else {
-            let n = h.len();
-            (
-                h,
-                format!(
-                    "held-out split of the training dataset: every {}-th video ({n} of {n_videos})",
-                    cfg.data.holdout_every
-                ),
-            )
+    Ok(Arc::new(dataset))
+}
+
+/// Runs the evaluation; returns the report and the set it scored (to write beside the report when drawn).
+pub fn evaluate_with_set(opts: &EvalOptions) -> Result<(EvalReport, EvalSet), TrainError> {
+    let loaded = open_for_eval(opts)?;
+    evaluate_loaded(opts, loaded)
+}
+
+/// [`evaluate_with_set`] of a checkpoint already opened by [`open_for_eval`].
+pub fn evaluate_loaded(
+    opts: &EvalOptions,
+    loaded: LoadedModel,
+) -> Result<(EvalReport, EvalSet), TrainError> {
+    let t0 = Instant::now();
+    let cfg = &loaded.config;
+    let run = super::data::run_folder_of(&loaded.checkpoint);
+    let dataset = open_eval_dataset(&loaded, &opts.data)?;
+    let set = match &opts.eval_set {
+        Some(path) => {
+            let set = EvalSet::read(path)?;
+            for w in set.check_dataset(&dataset, path, &opts.data)? {
+                eprintln!("warning: {w}");
+            }
+            set.check_run(cfg, path)?;
+            set
         }
-    } else {
-        (
-            (0..n_videos).collect(),
-            format!("all {n_videos} videos of {}", opts.data.display()),
-        )
+        None => draw_set(&dataset, cfg, &opts.data, opts.samples, opts.seed)?,
     };
-    let mut eval_cfg = cfg.clone();
-    eval_cfg.data.path = opts.data.clone();
-    let batches = eval_batches(
-        Arc::clone(&dataset),
-        &eval_cfg,
-        videos,
-        opts.samples,
-        opts.batch.max(1),
-        true,
-        opts.seed,
-    )?;
-    if batches.is_empty() {
-        return Err(TrainError::BadState {
-            path: opts.data.clone(),
-            reason: format!(
-                "nothing to evaluate ({} samples requested, {split})",
-                opts.samples
-            ),
-        });
-    }
+    let set_path = opts
+        .eval_set
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(set::FILE));
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
     let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.device)?;
     let steps = opts.steps.unwrap_or(cfg.sample_steps());
     let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
     let frames = cfg.model.sample_per_seq - 1;
-    let progress = Progress::new("eval", 0, opts.samples as u64, 1);
-    let mut all = Vec::new();
-    let mut per_task: BTreeMap<String, Vec<f64>> = BTreeMap::new();
-    for (i, b) in batches.iter().enumerate() {
+    let n = set.clips.len();
+    let progress = Progress::new("eval", 0, n as u64, 1);
+    let mut clips = Vec::with_capacity(n);
+    for (i, start) in (0..n).step_by(opts.batch).enumerate() {
+        let b = set.batch(&dataset, start..(start + opts.batch).min(n), &set_path)?;
         let pred = generate(
             &loaded.model,
             &diffusion,
@@ -238,44 +296,101 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport, TrainError> {
             opts.seed.wrapping_add(i as u64),
             &opts.device,
         )?;
-        let mse = last_frame_mse(&pred, &b.x, b.x_shape);
-        for (task, m) in b.tasks.iter().zip(&mse) {
-            per_task.entry(task.clone()).or_default().push(*m);
+        let [bn, c, h, w] = b.x_shape;
+        let per = c * h * w;
+        for k in 0..bn {
+            let s = ClipScores::of(
+                &b.tasks[k],
+                &pred[k * per..(k + 1) * per],
+                &b.x[k * per..(k + 1) * per],
+                frames,
+                h,
+                w,
+            )
+            .map_err(|e| TrainError::Backend(format!("scoring clip {}: {e}", start + k)))?;
+            clips.push(s);
         }
-        all.extend(mse);
-        progress.update(all.len() as u64, "");
+        progress.update(clips.len() as u64, "");
     }
     progress.finish();
-    let total = MeanErr::of(&all);
-    Ok(EvalReport {
-        mse_mean: total.mean,
-        mse_stderr: total.stderr,
-        n: total.n,
-        per_task: per_task
-            .iter()
-            .map(|(k, v)| (k.clone(), MeanErr::of(v)))
-            .collect(),
-        step: loaded.state.step,
+    let scores = Scores::of(&clips);
+    let report = EvalReport {
+        format: REPORT_FORMAT,
+        tool: format!("avdc {}", env!("CARGO_PKG_VERSION")),
+        run,
         checkpoint: loaded.checkpoint,
+        step: loaded.state.step,
         weights: opts.weights,
-        sampling_steps: steps,
-        guidance,
-        split,
+        sampler: SamplerInfo {
+            kind: if steps >= diffusion.timesteps() {
+                "ddpm"
+            } else {
+                "ddim"
+            },
+            steps,
+            timesteps: diffusion.timesteps(),
+            eta: cfg.diffusion.ddim_eta,
+            guidance,
+        },
+        seeds: Seeds {
+            clips: set.seed,
+            noise: opts.seed,
+            batch: opts.batch,
+            rule: "clips in eval-set order, `batch` per batch; batch i (from 0) draws its noise from seed noise + i",
+        },
+        data: opts.data.clone(),
+        eval_set: SetInfo {
+            digest: set.digest(),
+            file: opts.eval_set.clone(),
+            clips: n,
+            videos: set.videos.clone(),
+            dataset_videos_digest: set.dataset.videos_digest.clone(),
+        },
         text_encoder: loaded.state.text_encoder,
-    })
+        device: format!("{:?}", opts.device),
+        metrics: metrics::definitions(),
+        n: scores.overall.n,
+        mse_mean: scores.overall.mse_last.mean,
+        mse_stderr: scores.overall.mse_last.stderr,
+        overall: scores.overall,
+        per_task: scores.per_task,
+        per_frame: scores.per_frame,
+        timing: Timing {
+            seconds: t0.elapsed().as_secs_f64(),
+        },
+    };
+    Ok((report, set))
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn mean_and_standard_error() {
-        // values 1, 2, 3: mean 2, sample std 1, stderr 1/sqrt(3).
-        let m = MeanErr::of(&[1.0, 2.0, 3.0]);
-        assert_eq!(m.mean, 2.0);
-        assert!((m.stderr - 1.0 / 3f64.sqrt()).abs() < 1e-12);
-        assert_eq!(MeanErr::of(&[5.0]).stderr, 0.0);
-        assert!(MeanErr::of(&[]).mean.is_nan());
+/// The set an evaluation without `--eval-set` scores: `samples` clips drawn with `seed` from the held-out
+/// videos when `data` is the run's training dataset, else from every video of `data`.
+pub fn draw_set(
+    dataset: &Arc<Dataset>,
+    cfg: &RunConfig,
+    data: &Path,
+    samples: usize,
+    seed: u64,
+) -> Result<EvalSet, TrainError> {
+    let choice = if same_dir(data, &cfg.data.path) {
+        VideoChoice::Holdout
+    } else {
+        VideoChoice::All
+    };
+    let videos = select_videos(dataset.len(), cfg.data.holdout_every, choice);
+    let what = videos.1.clone();
+    let set = EvalSet::build(
+        Arc::clone(dataset),
+        cfg.data.sampler,
+        cfg.data.preprocess,
+        videos,
+        samples,
+        seed,
+    )?;
+    if set.clips.is_empty() {
+        return Err(TrainError::BadState {
+            path: data.to_path_buf(),
+            reason: format!("nothing to evaluate ({samples} samples requested, {what})"),
+        });
     }
+    Ok(set)
 }

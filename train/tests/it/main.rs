@@ -3,6 +3,7 @@
 
 mod config_versions;
 mod diffusion_fixtures;
+mod eval_metrics;
 mod golden_diffusion_sampling;
 mod golden_diffusion_schedule;
 mod golden_ema;
