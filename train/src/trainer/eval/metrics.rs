@@ -15,8 +15,8 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::quality::{self, FrameShape, QualityError};
 
-/// The definitions a report carries (and `avdc-eval --help` and `docs/reference.md#evaluation` print): what a
-/// reader needs to compare the numbers with another paper's.
+/// The definitions a report carries (and `avdc-eval --help` and `docs/reference.md#metric-definitions` print):
+/// what a reader needs to compare the numbers with another paper's.
 pub const DEFINITIONS: [(&str, &str); 6] = [
     (
         "pixels",
