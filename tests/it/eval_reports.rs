@@ -22,9 +22,9 @@ fn trained_run() -> PathBuf {
     static RUN: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
     RUN.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
-        let run = dir.path().join("run");
+        let run_dir = dir.path().join("run");
         let mut a = args(&["--config"]);
-        a.extend([p(&tiny_preset()), "--run".into(), p(&run)]);
+        a.extend([p(&tiny_preset()), "--run".into(), p(&run_dir)]);
         let mut sets = small_sets();
         sets.push(format!("data.path={}", dataset().display()));
         sets.extend([
@@ -33,7 +33,7 @@ fn trained_run() -> PathBuf {
         ]);
         a.extend(set_args(&sets));
         expect_code(&run("avdc-train", &a), 0, "train");
-        (dir, run)
+        (dir, run_dir)
     })
     .1
     .clone()
