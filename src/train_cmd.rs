@@ -160,9 +160,12 @@ pub enum TrainSub {
         /// Config overrides.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
-        /// Batch size.
+        /// Batch size of the training steps.
         #[arg(long, default_value_t = 1)]
         batch: usize,
+        /// Batch size of the DDIM sample (default: --batch).
+        #[arg(long, value_parser = positive_arg)]
+        sample_batch: Option<usize>,
         /// Timed training steps (after one warm-up step).
         #[arg(long, default_value_t = 3)]
         steps: usize,
@@ -175,6 +178,21 @@ pub enum TrainSub {
         /// Also time a checkpoint save and load.
         #[arg(long)]
         checkpoint_io: bool,
+        /// CPU thread counts to measure, e.g. `1,2` (default: one thread per core, what a run uses). With
+        /// several, the rounds interleave them and the summary gives each one's speed-up over the first.
+        #[arg(long, value_delimiter = ',', value_parser = positive_arg)]
+        threads: Vec<usize>,
+        /// Rounds at each thread count.
+        #[arg(long, default_value_t = 1, value_parser = positive_arg)]
+        rounds: usize,
+        /// Instead of whole steps, time each part of one (UNet forward, forward + backward without
+        /// replicas, Adam, the fused kernels) at every --threads count, --rounds calls each: the speed-up
+        /// and parallel efficiency per operation.
+        #[arg(long)]
+        ops: bool,
+        /// Run one configuration in this process and print its report (what each round of a series runs).
+        #[arg(long, hide = true)]
+        single: bool,
         /// Device.
         #[command(flatten)]
         device: DeviceArg,
@@ -306,22 +324,72 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
                 config,
                 sets,
                 batch,
+                sample_batch,
                 steps,
                 sample_steps,
                 sample_repeats,
                 checkpoint_io,
+                threads,
+                rounds,
+                ops,
+                single,
                 device,
             }) => {
+                use avdc_train::trainer::bench;
                 let cfg = avdc_train::trainer::RunConfig::load(config, sets)?;
-                let r = avdc_train::trainer::bench::bench(
-                    &cfg,
-                    *batch,
-                    *steps,
-                    *sample_steps,
-                    (*sample_repeats).max(1),
-                    *checkpoint_io,
-                    &parse_device(&device.device)?,
-                )?;
+                let threads = if threads.is_empty() {
+                    vec![rayon::current_num_threads()]
+                } else {
+                    threads.clone()
+                };
+                let device_name = device.device.clone();
+                let device = parse_device(&device.device)?;
+                if *ops {
+                    let r = bench::ops_series(&cfg, *batch, &threads, *rounds, &device)?;
+                    eprint!("{}", r.table());
+                    println!("{}", serde_json::to_string_pretty(&r)?);
+                    return Ok(exit::OK);
+                }
+                let opts = bench::BenchOptions {
+                    batch: *batch,
+                    sample_batch: sample_batch.unwrap_or(*batch),
+                    steps: *steps,
+                    sample_steps: *sample_steps,
+                    sample_repeats: *sample_repeats,
+                    checkpoint_io: *checkpoint_io,
+                };
+                if *single {
+                    // One configuration, in a pool of the one thread count given (a run of a series).
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads[0])
+                        .build()
+                        .map_err(|e| anyhow!("a pool of {} threads: {e}", threads[0]))?;
+                    let r = pool.install(|| bench::bench(&cfg, opts, &device))?;
+                    println!("{}", serde_json::to_string(&r)?);
+                    return Ok(exit::OK);
+                }
+                let mut args: Vec<OsString> = vec!["bench".into(), "--single".into()];
+                args.extend(["--config".into(), config.clone().into_os_string()]);
+                for s in sets {
+                    args.extend(["--set".into(), s.into()]);
+                }
+                for (flag, v) in [
+                    ("--batch", opts.batch),
+                    ("--sample-batch", opts.sample_batch),
+                    ("--steps", opts.steps),
+                    ("--sample-steps", opts.sample_steps),
+                    ("--sample-repeats", opts.sample_repeats),
+                ] {
+                    args.extend([flag.into(), v.to_string().into()]);
+                }
+                if opts.checkpoint_io {
+                    args.push("--checkpoint-io".into());
+                }
+                args.extend(["--device".into(), device_name.clone().into()]);
+                let exe =
+                    std::env::current_exe().context("finding this program to run the rounds")?;
+                let r = bench::series(&exe, &args, opts, &threads, *rounds)?;
+                eprint!("{}", r.table());
                 println!("{}", serde_json::to_string_pretty(&r)?);
                 Ok(exit::OK)
             }

@@ -10,7 +10,19 @@
 use std::path::{Path, PathBuf};
 
 /// The workspace root (the folder holding `testdata/`).
+///
+/// Found at run time from `CARGO_MANIFEST_DIR`, which cargo sets for the test or binary it runs (a crate of
+/// this workspace), rather than from the path this crate was compiled at: cargo reuses a path dependency's
+/// build across checkouts that share a target folder (CI's clone, a second worktree), so the compiled-in
+/// path can name another checkout. The compiled-in path is the fallback outside cargo.
 pub fn repo_root() -> PathBuf {
+    if let Some(d) = std::env::var_os("CARGO_MANIFEST_DIR")
+        && let Some(root) = Path::new(&d)
+            .ancestors()
+            .find(|a| a.join("testdata").join("README.md").is_file())
+    {
+        return root.to_path_buf();
+    }
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .expect("testdata/ has a parent")
@@ -20,7 +32,7 @@ pub fn repo_root() -> PathBuf {
 fn dir(var: &str, default: &str) -> PathBuf {
     match std::env::var_os(var) {
         Some(v) if !v.is_empty() => PathBuf::from(v),
-        _ => Path::new(env!("CARGO_MANIFEST_DIR")).join(default),
+        _ => repo_root().join("testdata").join(default),
     }
 }
 

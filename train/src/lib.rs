@@ -6,6 +6,7 @@ pub mod ema;
 pub mod kernels;
 pub mod model;
 pub mod optim;
+pub mod parallel;
 pub mod quality;
 pub mod report;
 pub mod trainer;

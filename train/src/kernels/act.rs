@@ -41,26 +41,67 @@ pub fn exp(x: f32) -> f32 {
     p * s1 * s2
 }
 
+/// Elements per parallel task: below twice this a slice is done on the calling thread. Element-wise, so
+/// the split changes no bit.
+const PAR_CHUNK: usize = 1 << 15;
+
 /// `y = x·σ(x)`, `σ(x) = 1/(1 + e^−x)`.
 pub fn silu_forward(x: &[f32]) -> Vec<f32> {
-    x.iter().map(|&v| v / (1.0 + exp(-v))).collect()
+    let f = |v: f32| v / (1.0 + exp(-v));
+    if rayon::current_num_threads() > 1 && x.len() >= 2 * PAR_CHUNK {
+        use rayon::prelude::*;
+        let mut out = vec![0.0f32; x.len()];
+        out.par_chunks_mut(PAR_CHUNK)
+            .zip(x.par_chunks(PAR_CHUNK))
+            .for_each(|(o, x)| o.iter_mut().zip(x).for_each(|(o, &v)| *o = f(v)));
+        return out;
+    }
+    x.iter().map(|&v| f(v)).collect()
 }
 
 /// `dx = dy·σ(x)·(1 + x·(1 − σ(x)))`.
 pub fn silu_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
     assert_eq!(x.len(), dy.len(), "silu backward: gradient length");
-    x.iter()
-        .zip(dy)
-        .map(|(&v, &g)| {
-            let s = 1.0 / (1.0 + exp(-v));
-            g * (s * (1.0 + v * (1.0 - s)))
-        })
-        .collect()
+    let f = |v: f32, g: f32| {
+        let s = 1.0 / (1.0 + exp(-v));
+        g * (s * (1.0 + v * (1.0 - s)))
+    };
+    if rayon::current_num_threads() > 1 && x.len() >= 2 * PAR_CHUNK {
+        use rayon::prelude::*;
+        let mut out = vec![0.0f32; x.len()];
+        out.par_chunks_mut(PAR_CHUNK)
+            .zip(x.par_chunks(PAR_CHUNK).zip(dy.par_chunks(PAR_CHUNK)))
+            .for_each(|(o, (x, g))| {
+                for ((o, &v), &g) in o.iter_mut().zip(x).zip(g) {
+                    *o = f(v, g);
+                }
+            });
+        return out;
+    }
+    x.iter().zip(dy).map(|(&v, &g)| f(v, g)).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn silu_is_the_same_bits_at_any_thread_count() {
+        let x: Vec<f32> = (0..100_003)
+            .map(|i| (i % 2001) as f32 * 0.01 - 10.0)
+            .collect();
+        let dy: Vec<f32> = (0..100_003).map(|i| (i % 37) as f32 * 0.1 - 1.8).collect();
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| (silu_forward(&x), silu_backward(&x, &dy)))
+        };
+        let one = run(1);
+        assert_eq!(run(2), one);
+        assert_eq!(run(3), one);
+    }
 
     fn ulps(a: f32, b: f32) -> u32 {
         (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32

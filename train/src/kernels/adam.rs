@@ -46,8 +46,26 @@ pub fn step_one(p: f32, g: f32, m: f32, v: f32, c: &StepConsts) -> (f32, f32, f3
     (p + (m * c.neg_step_size) / denom, m, v)
 }
 
+/// Elements per parallel task of the step: below this a slice is stepped on the calling thread.
+const PAR_CHUNK: usize = 1 << 15;
+
 /// The step over whole slices, in place. All four have one length (checked by the caller).
+///
+/// Element-wise, so splitting it over the pool's threads (large parameters only) changes no bit.
 pub fn step(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &StepConsts) {
+    use rayon::prelude::*;
+    if rayon::current_num_threads() > 1 && p.len() >= 2 * PAR_CHUNK {
+        p.par_chunks_mut(PAR_CHUNK)
+            .zip(g.par_chunks(PAR_CHUNK))
+            .zip(m.par_chunks_mut(PAR_CHUNK))
+            .zip(v.par_chunks_mut(PAR_CHUNK))
+            .for_each(|(((p, g), m), v)| step_serial(p, g, m, v, c));
+    } else {
+        step_serial(p, g, m, v, c);
+    }
+}
+
+fn step_serial(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &StepConsts) {
     for (((p, g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
         (*p, *m, *v) = step_one(*p, *g, *m, *v, c);
     }
@@ -73,10 +91,40 @@ pub fn step_transposed(
     // read and squarer tiles (32×32 keeps too many row streams and pages open at once); measurements:
     // docs/benchmarks.md#other-one-off-figures.
     const TI: usize = 4;
+    use rayon::prelude::*;
+    if rayon::current_num_threads() > 1 && a * b >= 2 * PAR_CHUNK && a > TI {
+        // Bands of whole tile rows, stepped independently (element-wise: no bit changes).
+        let band = (PAR_CHUNK / b.max(1)).max(1).div_ceil(TI) * TI;
+        p.par_chunks_mut(band * b)
+            .zip(m.par_chunks_mut(band * b))
+            .zip(v.par_chunks_mut(band * b))
+            .enumerate()
+            .for_each(|(k, ((p, m), v))| {
+                let i0 = k * band;
+                let rows = p.len() / b;
+                transposed_band(p, gt, m, v, (a, b), (i0, rows), c);
+            });
+        return;
+    }
+    transposed_band(p, gt, m, v, (a, b), (0, a), c);
+}
+
+/// [`step_transposed`] for the rows `i0..i0 + rows` of the logical gradient; `p`, `m`, `v` hold just those
+/// rows.
+fn transposed_band(
+    p: &mut [f32],
+    gt: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    (a, b): (usize, usize),
+    (r0, rows): (usize, usize),
+    c: &StepConsts,
+) {
+    const TI: usize = 4;
     const TJ: usize = 512;
     let mut buf = [0.0f32; TI * TJ];
-    for i0 in (0..a).step_by(TI) {
-        let ih = (i0 + TI).min(a) - i0;
+    for i0 in (r0..r0 + rows).step_by(TI) {
+        let ih = (i0 + TI).min(r0 + rows) - i0;
         for j0 in (0..b).step_by(TJ) {
             let jw = (j0 + TJ).min(b) - j0;
             for jj in 0..jw {
@@ -86,8 +134,8 @@ pub fn step_transposed(
                 }
             }
             for ii in 0..ih {
-                let k = (i0 + ii) * b + j0;
-                step(
+                let k = (i0 - r0 + ii) * b + j0;
+                step_serial(
                     &mut p[k..k + jw],
                     &buf[ii * TJ..ii * TJ + jw],
                     &mut m[k..k + jw],
@@ -142,6 +190,38 @@ mod tests {
         assert_eq!(l2_norm(&x), want);
         assert_eq!(l2_norm(&[]), 0.0);
         assert_eq!(l2_norm(&[3.0, 4.0]), 5.0);
+    }
+
+    /// Element-wise: the step split over 2 or 3 threads gives the bits of one thread, plain and transposed
+    /// (sizes above the parallel threshold, with a ragged last band).
+    #[test]
+    fn the_step_is_the_same_bits_at_any_thread_count() {
+        let c = consts(0.7);
+        let (a, b) = (263usize, 301usize);
+        let n = a * b;
+        let val = |i: usize, k: usize| ((i * k % 997) as f32 - 498.0) * 1e-3;
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| {
+                    let g: Vec<f32> = (0..n).map(|i| val(i, 31)).collect();
+                    let (mut p, mut m, mut v): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+                        (0..n).map(|i| val(i, 7)).collect(),
+                        (0..n).map(|i| val(i, 11)).collect(),
+                        (0..n).map(|i| val(i, 13).abs()).collect(),
+                    );
+                    step(&mut p, &g, &mut m, &mut v, &c);
+                    let (mut pt, mut mt, mut vt) = (p.clone(), m.clone(), v.clone());
+                    step_transposed(&mut pt, &g, &mut mt, &mut vt, (a, b), &c);
+                    (p, m, v, pt, mt, vt)
+                })
+        };
+        assert!(n >= 2 * PAR_CHUNK, "the test must reach the parallel path");
+        let one = run(1);
+        assert_eq!(run(2), one);
+        assert_eq!(run(3), one);
     }
 
     #[test]

@@ -179,31 +179,47 @@ unsafe fn mm(
     lhs: Mat,
     rhs: Mat,
 ) {
+    unsafe {
+        mm_with(
+            m,
+            n,
+            k,
+            dst,
+            dst_rs,
+            dst_cs,
+            acc,
+            lhs,
+            rhs,
+            parallelism(m, n, k),
+        )
+    }
+}
+
+/// [`mm`] with the given parallelism (`Parallelism::None` inside a parallel loop over work items).
+///
+/// # Safety
+/// As [`mm`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn mm_with(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: *mut f32,
+    dst_rs: isize,
+    dst_cs: isize,
+    acc: bool,
+    lhs: Mat,
+    rhs: Mat,
+    par: Parallelism,
+) {
     if m == 0 || n == 0 || k == 0 {
         return;
     }
     // gemm: dst := alpha·dst + beta·lhs·rhs (alpha read only when read_dst).
     unsafe {
         gemm::gemm(
-            m,
-            n,
-            k,
-            dst,
-            dst_cs,
-            dst_rs,
-            acc,
-            lhs.ptr,
-            lhs.cs,
-            lhs.rs,
-            rhs.ptr,
-            rhs.cs,
-            rhs.rs,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism(m, n, k),
+            m, n, k, dst, dst_cs, dst_rs, acc, lhs.ptr, lhs.cs, lhs.rs, rhs.ptr, rhs.cs, rhs.rs,
+            1.0, 1.0, false, false, false, par,
         );
     }
 }
@@ -281,6 +297,33 @@ fn block_scratch(sh: &SpatialShape, rows: usize, blocks: &[(usize, usize)]) -> S
         .max()
         .unwrap_or(0);
     Scratch::new(if sh.is_pointwise() { 0 } else { rows * cols })
+}
+
+/// A pointer the work items of a parallel loop share; each item writes a part no other item touches.
+#[derive(Clone, Copy)]
+struct SharedPtr(*mut f32);
+// SAFETY: used only for writes to disjoint ranges, one work item each, joined before the buffer is read.
+unsafe impl Send for SharedPtr {}
+unsafe impl Sync for SharedPtr {}
+
+/// The work items of a conv: every column block of every batch item, in order.
+fn work_items(b: usize, blocks: &[(usize, usize)]) -> Vec<(usize, (usize, usize))> {
+    (0..b)
+        .flat_map(|bi| blocks.iter().map(move |&blk| (bi, blk)))
+        .collect()
+}
+
+/// True when a conv's `items` work items run in parallel across the calling pool's threads, each with a
+/// single-threaded gemm, rather than one after another with gemm splitting each product.
+///
+/// Why: gemm's own split parallelises the multiply but leaves the im2col, the bias, the first touch of the
+/// output pages and the block loop on one thread, and forks and joins once per block; whole blocks on
+/// different threads parallelise all of it with one fork per conv. It needs an item per thread at least (a
+/// conv of one block — many channels on a small image, or a 1×1 conv — keeps gemm's split). On one thread,
+/// and inside a replica's one-thread pool ([`crate::parallel`]), the serial loop runs, bit for bit as before.
+fn item_parallel(items: usize) -> bool {
+    let t = rayon::current_num_threads();
+    t > 1 && items >= t
 }
 
 /// im2col of the output rows `g0..g1` of batch item `xb [Ci, F, H, W]` into
@@ -447,8 +490,11 @@ pub fn spatial_forward_with(
     assert_eq!(w.len(), sh.co * sh.rows(), "spatial conv: weight length");
     assert_eq!(bias.len(), sh.co, "spatial conv: bias length");
     let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
-    let mut out = vec![0.0f32; sh.out_len()];
     let block_list = blocks(sh, rows, sh.co, bl);
+    if !sh.is_pointwise() && item_parallel(sh.b * block_list.len()) {
+        return spatial_forward_items(sh, x, w, bias, &block_list);
+    }
+    let mut out = vec![0.0f32; sh.out_len()];
     let mut cols = block_scratch(sh, rows, &block_list);
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     let wmat = Mat {
@@ -499,6 +545,62 @@ pub fn spatial_forward_with(
     out
 }
 
+/// [`spatial_forward_with`] with its (batch item, block) work items spread over the pool's threads
+/// ([`item_parallel`]); the same products, so the same result bit for bit.
+fn spatial_forward_items(
+    sh: &SpatialShape,
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    block_list: &[(usize, usize)],
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
+    let x_per_b = sh.ci * sh.f * sh.h * sh.w;
+    let mut out = Vec::<f32>::with_capacity(sh.out_len());
+    let out_p = SharedPtr(out.as_mut_ptr());
+    work_items(sh.b, block_list)
+        .into_par_iter()
+        .for_each(|(bi, (g0, g1))| {
+            let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
+            let xb = &x[bi * x_per_b..][..x_per_b];
+            let mut cols = Scratch::new(rows * nb);
+            im2col_block(sh, xb, (g0, g1), &mut cols);
+            // SAFETY: item (bi, block) writes columns c0..c0+nb of every row of batch item bi's output,
+            // which no other item writes; the buffer has room for all of them.
+            unsafe {
+                let ob = { out_p }.0.add(bi * sh.co * n);
+                mm_with(
+                    sh.co,
+                    nb,
+                    rows,
+                    ob.add(c0),
+                    n as isize,
+                    1,
+                    false,
+                    Mat {
+                        ptr: w.as_ptr(),
+                        rs: rows as isize,
+                        cs: 1,
+                    },
+                    Mat {
+                        ptr: cols.as_ptr(),
+                        rs: nb as isize,
+                        cs: 1,
+                    },
+                    Parallelism::None,
+                );
+                for (o, b) in bias.iter().enumerate() {
+                    let row = std::slice::from_raw_parts_mut(ob.add(o * n + c0), nb);
+                    row.iter_mut().for_each(|v| *v += b);
+                }
+            }
+        });
+    // SAFETY: the items together wrote every element (every column block of every row of every batch item).
+    unsafe { out.set_len(sh.out_len()) };
+    out
+}
+
 /// Gradients of [`spatial_forward`]: `(dx, dw, dbias)` given the output gradient `dy`.
 /// `dx` is `None` when `need_dx` is false (the input needs no gradient).
 ///
@@ -538,6 +640,10 @@ pub fn spatial_backward_with(
     let mut dx = need_dx.then(|| vec![0.0f32; sh.x_len()]);
     let im2 = !sh.is_pointwise();
     let block_list = blocks(sh, rows, sh.co, bl);
+    // The stride-2 convs' dx is a scatter-add (col2im) whose blocks overlap: those stay serial.
+    if im2 && (!need_dx || sh.s == 1) && item_parallel(sh.b * block_list.len()) {
+        return spatial_backward_items(sh, x, w, dy, need_dx, bl, &block_list);
+    }
     let mut cols = block_scratch(sh, rows, &block_list);
     // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
     let mut flipped = (need_dx && im2 && sh.s == 1).then(|| {
@@ -685,6 +791,151 @@ pub fn spatial_backward_with(
             dw[o * rows + r] = dwt[r * sh.co + o];
         }
     }
+    (dx, dw, db)
+}
+
+/// [`spatial_backward_with`] with its work items spread over the pool's threads ([`item_parallel`]), for a
+/// conv with an im2col and (when `need_dx`) stride 1.
+///
+/// `dx` is the flipped-kernel conv of `dY`, column block by column block as in the serial pass, each block
+/// written by one item. `dWᵀ` is a sum over every item; the items are cut into one contiguous group per
+/// thread, each group accumulates its own `dWᵀ` in item order, and the groups' sums are added in group
+/// order. So at a given thread count the result is the same on every run; at another thread count the
+/// summation order (and the last bits) differ.
+fn spatial_backward_items(
+    sh: &SpatialShape,
+    x: &[f32],
+    w: &[f32],
+    dy: &[f32],
+    need_dx: bool,
+    bl: Blocking,
+    block_list: &[(usize, usize)],
+) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    use rayon::prelude::*;
+    let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
+    let x_per_b = sh.ci * sh.f * sh.h * sh.w;
+    let mut db = vec![0.0f32; sh.co];
+    for bi in 0..sh.b {
+        let dyb = &dy[bi * sh.co * n..][..sh.co * n];
+        for (o, row) in dyb.chunks_exact(n).enumerate() {
+            db[o] += row.iter().sum::<f32>();
+        }
+    }
+    let items = work_items(sh.b, block_list);
+    let groups = rayon::current_num_threads().min(items.len()).max(1);
+    let per = items.len().div_ceil(groups);
+    let partials: Vec<Vec<f32>> = items
+        .par_chunks(per)
+        .map(|chunk| {
+            let mut dwt = vec![0.0f32; rows * sh.co];
+            let widest = chunk.iter().map(|(_, (g0, g1))| g1 - g0).max().unwrap_or(0) * wo;
+            let mut cols = Scratch::new(rows * widest);
+            for &(bi, (g0, g1)) in chunk {
+                let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
+                let xb = &x[bi * x_per_b..][..x_per_b];
+                let dyb = &dy[bi * sh.co * n..][..sh.co * n];
+                im2col_block(sh, xb, (g0, g1), &mut cols[..rows * nb]);
+                // SAFETY: `dwt` is this group's own; the views lie inside `cols` and `dy`.
+                unsafe {
+                    mm_with(
+                        rows,
+                        sh.co,
+                        nb,
+                        dwt.as_mut_ptr(),
+                        sh.co as isize,
+                        1,
+                        true,
+                        Mat {
+                            ptr: cols.as_ptr(),
+                            rs: nb as isize,
+                            cs: 1,
+                        },
+                        Mat {
+                            ptr: dyb.as_ptr().add(c0),
+                            rs: 1,
+                            cs: n as isize,
+                        },
+                        Parallelism::None,
+                    );
+                }
+            }
+            dwt
+        })
+        .collect();
+    let mut partials = partials.into_iter();
+    let mut dwt = partials
+        .next()
+        .unwrap_or_else(|| vec![0.0f32; rows * sh.co]);
+    for p in partials {
+        dwt.par_chunks_mut(1 << 14)
+            .zip(p.par_chunks(1 << 14))
+            .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
+    }
+    let dx = need_dx.then(|| {
+        let k = sh.k;
+        let mut wf = vec![0.0f32; sh.ci * sh.co * k * k];
+        wf.par_chunks_mut(sh.co * k * k)
+            .enumerate()
+            .for_each(|(i, wfi)| {
+                for o in 0..sh.co {
+                    for ey in 0..k {
+                        for ex in 0..k {
+                            wfi[(o * k + ey) * k + ex] =
+                                w[((o * sh.ci + i) * k + (k - 1 - ey)) * k + (k - 1 - ex)];
+                        }
+                    }
+                }
+            });
+        let dsh = SpatialShape {
+            ci: sh.co,
+            co: sh.ci,
+            ..*sh
+        };
+        let kk = dsh.rows();
+        let dblocks = blocks(&dsh, kk, sh.ci, bl);
+        let mut dx = Vec::<f32>::with_capacity(sh.x_len());
+        let dx_p = SharedPtr(dx.as_mut_ptr());
+        work_items(sh.b, &dblocks)
+            .into_par_iter()
+            .for_each(|(bi, (g0, g1))| {
+                let (c0, nb) = (g0 * dsh.wo(), (g1 - g0) * dsh.wo());
+                let dyb = &dy[bi * sh.co * n..][..sh.co * n];
+                let mut dycols = Scratch::new(kk * nb);
+                im2col_block(&dsh, dyb, (g0, g1), &mut dycols);
+                // SAFETY: item (bi, block) writes columns c0..c0+nb of every row of dx_b, and nothing else.
+                unsafe {
+                    mm_with(
+                        sh.ci,
+                        nb,
+                        kk,
+                        { dx_p }.0.add(bi * x_per_b + c0),
+                        n as isize,
+                        1,
+                        false,
+                        Mat {
+                            ptr: wf.as_ptr(),
+                            rs: kk as isize,
+                            cs: 1,
+                        },
+                        Mat {
+                            ptr: dycols.as_ptr(),
+                            rs: nb as isize,
+                            cs: 1,
+                        },
+                        Parallelism::None,
+                    );
+                }
+            });
+        // SAFETY: stride 1, so dx_b has the output's N columns per row, all written by the items.
+        unsafe { dx.set_len(sh.x_len()) };
+        dx
+    });
+    let mut dw = vec![0.0f32; sh.co * rows];
+    dw.par_chunks_mut(rows).enumerate().for_each(|(o, row)| {
+        for (r, d) in row.iter_mut().enumerate() {
+            *d = dwt[r * sh.co + o];
+        }
+    });
     (dx, dw, db)
 }
 
@@ -1087,6 +1338,53 @@ mod tests {
             let (none, dw2, _) = spatial_backward(sh, &x, &w, &dy, false);
             assert!(none.is_none());
             assert_eq!(dw, dw2);
+        }
+    }
+
+    /// At 1, 2 and 3 threads (the block-parallel path from 2 on): the forward and `dx` are the same bits as
+    /// on one thread (the same products, each written by one work item); `dW` is summed in per-thread groups,
+    /// so it may differ in the last bits from one thread's (within 1e-5 here) but is the same bits on every
+    /// run at one thread count; `db` is the same bits.
+    #[test]
+    fn spatial_conv_gives_the_same_result_at_any_thread_count() {
+        let pool = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .expect("pool")
+        };
+        let pools = [pool(1), pool(2), pool(3)];
+        for (i, sh) in SHAPES.iter().enumerate() {
+            let x = lcg(sh.x_len(), 21 + i as u64);
+            let w = lcg(sh.co * sh.rows(), 23 + i as u64);
+            let bias = lcg(sh.co, 25);
+            let dy = lcg(sh.out_len(), 27 + i as u64);
+            for bl in blockings(sh) {
+                for need_dx in [true, false] {
+                    let run = |p: &rayon::ThreadPool| {
+                        p.install(|| {
+                            (
+                                spatial_forward_with(sh, &x, &w, &bias, bl),
+                                spatial_backward_with(sh, &x, &w, &dy, need_dx, bl),
+                            )
+                        })
+                    };
+                    let (y1, (dx1, dw1, db1)) = run(&pools[0]);
+                    for p in &pools[1..] {
+                        let (y, (dx, dw, db)) = run(p);
+                        let again = run(p);
+                        let t = p.current_num_threads();
+                        assert_eq!(y, y1, "{sh:?} {bl:?} forward at {t} threads");
+                        assert_eq!(dx, dx1, "{sh:?} {bl:?} dx at {t} threads");
+                        assert_eq!(db, db1, "{sh:?} {bl:?} db at {t} threads");
+                        assert!(
+                            max_diff(&dw, &dw1) < 1e-5,
+                            "{sh:?} {bl:?} dw at {t} threads"
+                        );
+                        assert_eq!(dw, again.1.1, "{sh:?} {bl:?} dw twice at {t} threads");
+                    }
+                }
+            }
         }
     }
 

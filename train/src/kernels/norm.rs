@@ -242,6 +242,36 @@ mod tests {
         },
     ];
 
+    /// The groups are independent: forward and backward at 2 and 3 threads give one thread's bits (a shape
+    /// above the parallel threshold).
+    #[test]
+    fn group_norm_is_the_same_bits_at_any_thread_count() {
+        let sh = NormShape {
+            n: 2,
+            c: 64,
+            s: 600,
+            groups: 32,
+        };
+        assert!(sh.len() >= PAR_MIN, "the test must reach the parallel path");
+        let x = lcg(sh.len(), 3);
+        let dy = lcg(sh.len(), 4);
+        let (w, b) = (lcg(sh.c, 5), lcg(sh.c, 6));
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool")
+                .install(|| {
+                    let (y, mean, rstd) = forward(&sh, &x, &w, &b, 1e-5);
+                    let grads = backward(&sh, &x, &w, &mean, &rstd, &dy);
+                    (y, mean, rstd, grads)
+                })
+        };
+        let one = run(1);
+        assert_eq!(run(2), one);
+        assert_eq!(run(3), one);
+    }
+
     #[test]
     fn forward_matches_the_definition() {
         for (t, sh) in SHAPES.iter().enumerate() {

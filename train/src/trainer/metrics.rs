@@ -9,7 +9,10 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 /// The CSV header.
-pub const HEADER: &str = "step,loss,grad_norm,lr,samples_per_s,seconds";
+pub const HEADER: &str = "step,loss,grad_norm,lr,samples_per_s,seconds,samples";
+
+/// The header before the `samples` column: a resumed run's older rows get an empty `samples` field.
+const HEADER_V0: &str = "step,loss,grad_norm,lr,samples_per_s,seconds";
 
 /// One row.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,6 +29,8 @@ pub struct Row {
     pub samples_per_s: f64,
     /// Wall-clock seconds of the step.
     pub seconds: f64,
+    /// Samples the step trained on (all micro-batches of a gradient accumulation together).
+    pub samples: usize,
 }
 
 /// An open metrics file.
@@ -37,14 +42,23 @@ pub struct Metrics {
 
 impl Metrics {
     /// Opens `path` for appending, first dropping rows with a step above `keep_up_to` (a resume from an older
-    /// checkpoint) and writing the header if the file is new. The truncation is atomic.
+    /// checkpoint) and writing the header if the file is new. The truncation is atomic. A file written before
+    /// the `samples` column existed gets the current header, its rows an empty `samples` field.
     pub fn open(path: &Path, keep_up_to: u64) -> std::io::Result<Metrics> {
         if path.exists() {
             let reader = BufReader::new(File::open(path)?);
             let mut kept = String::new();
             let mut dropped = false;
-            for line in reader.lines() {
-                let line = line?;
+            let mut old_rows = false;
+            for (i, line) in reader.lines().enumerate() {
+                let mut line = line?;
+                if i == 0 && line.trim_end() == HEADER_V0 {
+                    line = HEADER.to_string();
+                    old_rows = true;
+                    dropped = true;
+                } else if old_rows && !line.trim().is_empty() {
+                    line.push(',');
+                }
                 let step = line.split(',').next().and_then(|s| s.parse::<u64>().ok());
                 match step {
                     Some(s) if s > keep_up_to => dropped = true,
@@ -72,8 +86,8 @@ impl Metrics {
     pub fn append(&mut self, r: &Row) -> std::io::Result<()> {
         writeln!(
             self.file,
-            "{},{:e},{:e},{:e},{:.3},{:.4}",
-            r.step, r.loss, r.grad_norm, r.lr, r.samples_per_s, r.seconds
+            "{},{:e},{:e},{:e},{:.3},{:.4},{}",
+            r.step, r.loss, r.grad_norm, r.lr, r.samples_per_s, r.seconds, r.samples
         )?;
         self.file.flush()
     }

@@ -22,6 +22,7 @@ pub mod run;
 pub mod sample;
 pub mod signals;
 pub mod state;
+pub mod step;
 pub mod text;
 
 use std::path::PathBuf;

@@ -23,11 +23,11 @@ use super::progress::Progress;
 use super::signals::StopFlag;
 use super::state::{self, EMA_FILE, MODEL_FILE, OPTIMIZER_FILE, TrainState};
 use super::text::build_embedder;
-use super::{TrainError, milestone};
+use super::{TrainError, milestone, step};
 use crate::diffusion::{DiffusionRng, GaussianDiffusion};
 use crate::ema::Ema;
 use crate::model::AvdcUnet;
-use crate::optim::{Adam, AdamConfig, backward};
+use crate::optim::{Adam, AdamConfig};
 
 /// How a run is started.
 #[derive(Debug, Clone)]
@@ -417,7 +417,8 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             }
         }
         let ts = Instant::now();
-        let mut total: Option<Tensor<1>> = None;
+        let mut loss_value = 0.0f32;
+        let mut grads = None;
         let mut samples = 0usize;
         for _ in 0..cfg.train.grad_accum {
             let batch: Batch = loader.next().ok_or(TrainError::LoaderEnded)??;
@@ -426,23 +427,24 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
             let tokens = embedder.embed_tensor(&batch.tasks, &ad)?;
             let x = tensor4(batch.x, batch.x_shape, &ad);
             let xc = tensor4(batch.x_cond, batch.x_cond_shape, &ad);
-            let losses = diffusion.training_loss(&model, x, xc, tokens, &mut rng)?;
-            let l = losses.loss / (cfg.train.grad_accum as f32);
-            total = Some(match total {
-                None => l,
-                Some(t) => t + l,
+            let part = step::loss_and_grads(
+                &model,
+                &diffusion,
+                x,
+                xc,
+                tokens,
+                &mut rng,
+                cfg.train.grad_accum,
+            )?;
+            loss_value += part.loss;
+            grads = Some(match grads {
+                None => part.grads,
+                Some(g) => step::add_grads(&model, g, part.grads),
             });
         }
-        let Some(loss) = total else {
+        let Some(grads) = grads else {
             return Err(TrainError::LoaderEnded);
         };
-        let loss_value: f32 = loss
-            .clone()
-            .into_data()
-            .try_into_vec::<f32>()
-            .ok()
-            .and_then(|v| v.first().copied())
-            .unwrap_or(f32::NAN);
         if !loss_value.is_finite() {
             return Err(TrainError::NonFinite {
                 step: step + 1,
@@ -450,7 +452,6 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 last_checkpoint: checkpoint.clone(),
             });
         }
-        let grads = backward(&loss, &model);
         let (updated, report) = adam.clip_and_step(model, grads)?;
         model = updated;
         step += 1;
@@ -466,6 +467,7 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 lr: cfg.train.lr,
                 samples_per_s: samples as f64 / secs.max(1e-9),
                 seconds: secs,
+                samples,
             })
             .map_err(|source| TrainError::Io {
                 path: metrics.path().to_path_buf(),
