@@ -80,9 +80,16 @@ fn resume_is_exact_after_stop_abort_kill_and_sigterm() {
     assert_eq!(ref_metrics.len(), 6, "{ref_metrics:?}");
     // Every step trained on a full batch of 2 (the loader carries the epoch boundary), and says so.
     let csv = std::fs::read_to_string(reference.join("metrics.csv")).unwrap();
-    assert!(csv.starts_with("step,loss,grad_norm,lr,samples_per_s,seconds,samples\n"), "{csv}");
+    assert!(
+        csv.starts_with("step,loss,grad_norm,lr,samples_per_s,seconds,samples\n"),
+        "{csv}"
+    );
     for row in csv.lines().skip(1) {
-        assert_eq!(row.rsplit(',').next(), Some("2"), "samples column of {row:?}");
+        assert_eq!(
+            row.rsplit(',').next(),
+            Some("2"),
+            "samples column of {row:?}"
+        );
     }
     // The EMA really averaged (update_after_step=2): it is not a copy of the online weights.
     assert_ne!(
@@ -898,10 +905,16 @@ fn bench_measures_each_thread_count_side_by_side() {
     ]));
     let o = run("avdc-train", &a);
     let t = expect_code(&o, 0, "bench");
-    assert!(t.contains("threads  train step s"), "no table on stderr: {t}");
+    assert!(
+        t.contains("threads  train step s"),
+        "no table on stderr: {t}"
+    );
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
     let summary = r["summary"].as_array().expect("summary");
-    let counts: Vec<u64> = summary.iter().map(|s| s["threads"].as_u64().unwrap()).collect();
+    let counts: Vec<u64> = summary
+        .iter()
+        .map(|s| s["threads"].as_u64().unwrap())
+        .collect();
     assert_eq!(counts, [1, 2]);
     assert_eq!(summary[0]["train_speedup"].as_f64(), Some(1.0));
     let runs = r["runs"].as_array().expect("runs");
@@ -915,7 +928,10 @@ fn bench_measures_each_thread_count_side_by_side() {
         })
         .collect();
     assert_eq!(seen, [(1, 1), (2, 2)]);
-    assert!(runs.iter().all(|x| x[1]["train_step_median_s"].as_f64().unwrap() > 0.0));
+    assert!(
+        runs.iter()
+            .all(|x| x[1]["train_step_median_s"].as_f64().unwrap() > 0.0)
+    );
     // A thread count of 0 is a usage error naming the flag.
     let mut bad = a.clone();
     let i = bad.iter().position(|s| s == "1,2").unwrap();

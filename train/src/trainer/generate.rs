@@ -30,8 +30,9 @@ pub fn generate(
     let tokens = embedder.embed_tensor(texts, device)?;
     let mut rng = DiffusionRng::new(seed);
     let shape = [b, 3 * frames, h, w];
-    // The text conditioning is computed once, not at every denoising step (same result).
-    let model = &CachedText::new(model);
+    // The text conditioning is computed once, not at every denoising step (same result); the batch is split
+    // over replicas, one per thread (`crate::parallel`).
+    let model = &crate::parallel::BatchSplit::new(b, || CachedText::new(model));
     let out = if steps >= diffusion.timesteps() {
         diffusion.p_sample_loop(model, shape, xc, tokens, guidance, &mut rng, false)?
     } else {
