@@ -601,6 +601,30 @@ fn spatial_forward_items(
     out
 }
 
+/// The kernel of the transposed conv (stride 1): `W̃[i, (o, ey, ex)] = W[o, i, k−1−ey, k−1−ex]`, `[Ci, Co·k·k]`.
+/// A copy, split over the pool's threads by input channel.
+fn flipped_kernel(sh: &SpatialShape, w: &[f32]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let k = sh.k;
+    let mut wf = vec![0.0f32; sh.ci * sh.co * k * k];
+    let fill = |(i, wfi): (usize, &mut [f32])| {
+        for o in 0..sh.co {
+            for ey in 0..k {
+                for ex in 0..k {
+                    wfi[(o * k + ey) * k + ex] =
+                        w[((o * sh.ci + i) * k + (k - 1 - ey)) * k + (k - 1 - ex)];
+                }
+            }
+        }
+    };
+    if rayon::current_num_threads() > 1 {
+        wf.par_chunks_mut(sh.co * k * k).enumerate().for_each(fill);
+    } else {
+        wf.chunks_mut(sh.co * k * k).enumerate().for_each(fill);
+    }
+    wf
+}
+
 /// Gradients of [`spatial_forward`]: `(dx, dw, dbias)` given the output gradient `dy`.
 /// `dx` is `None` when `need_dx` is false (the input needs no gradient).
 ///
@@ -647,18 +671,7 @@ pub fn spatial_backward_with(
     let mut cols = block_scratch(sh, rows, &block_list);
     // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
     let mut flipped = (need_dx && im2 && sh.s == 1).then(|| {
-        let k = sh.k;
-        let mut wf = vec![0.0f32; sh.ci * sh.co * k * k];
-        for o in 0..sh.co {
-            for i in 0..sh.ci {
-                for ey in 0..k {
-                    for ex in 0..k {
-                        wf[((i * sh.co + o) * k + ey) * k + ex] =
-                            w[((o * sh.ci + i) * k + (k - 1 - ey)) * k + (k - 1 - ex)];
-                    }
-                }
-            }
-        }
+        let wf = flipped_kernel(sh, w);
         let dsh = SpatialShape {
             ci: sh.co,
             co: sh.ci,
@@ -872,20 +885,7 @@ fn spatial_backward_items(
             .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
     }
     let dx = need_dx.then(|| {
-        let k = sh.k;
-        let mut wf = vec![0.0f32; sh.ci * sh.co * k * k];
-        wf.par_chunks_mut(sh.co * k * k)
-            .enumerate()
-            .for_each(|(i, wfi)| {
-                for o in 0..sh.co {
-                    for ey in 0..k {
-                        for ex in 0..k {
-                            wfi[(o * k + ey) * k + ex] =
-                                w[((o * sh.ci + i) * k + (k - 1 - ey)) * k + (k - 1 - ex)];
-                        }
-                    }
-                }
-            });
+        let wf = flipped_kernel(sh, w);
         let dsh = SpatialShape {
             ci: sh.co,
             co: sh.ci,
