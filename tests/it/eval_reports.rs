@@ -6,8 +6,8 @@
 //!
 //! Why these checks: a set must fix the clips (same arguments → same file; the clips a set names are the
 //! pixels the loader gives for them; another dataset is refused), a report must be re-runnable (same command
-//! → same bytes apart from `timing`), a sweep must survive interruption (a partial sweep continued gives the
-//! CSV an uninterrupted one gives), and a grid must show distinct, reproducible draws.
+//! → same bytes apart from `timing`), a sweep must survive interruption (a partial sweep continued, and one
+//! killed with SIGKILL and run again, give the CSV an uninterrupted one gives), and a grid must show distinct, reproducible draws.
 
 use crate::train_support;
 
@@ -344,6 +344,53 @@ fn sweeps_resume_to_the_csv_of_an_uninterrupted_sweep() {
     expect_code(&sw(&whole, "all"), 0, "whole sweep");
     let c = csv(&whole);
     assert_eq!(csv(&part), c, "resumed sweep differs");
+    // A sweep killed (SIGKILL) once its first step's rows are in the CSV, then run again, gives it too.
+    let killed = tmp.path().join("killed");
+    let mut a = args(&["--run"]);
+    a.extend([
+        p(&trained_run()),
+        "--data".into(),
+        p(&dataset()),
+        "--out".into(),
+        p(&killed),
+    ]);
+    a.extend(args(&[
+        "--sampling",
+        "ddim:2",
+        "--samples",
+        "2",
+        "--checkpoints",
+        "all",
+    ]));
+    let mut child = cmd("avdc-eval", &a)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    let rows_at_kill = loop {
+        let rows = std::fs::read_to_string(killed.join("eval-sweep.csv"))
+            .map(|t| t.lines().count().saturating_sub(1))
+            .unwrap_or(0);
+        if rows >= 6 {
+            break rows;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the sweep ended before its first step's rows were seen"
+        );
+        assert!(t0.elapsed().as_secs() < 300, "no sweep progress");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(
+        rows_at_kill < 18,
+        "the sweep was done ({rows_at_kill} rows) before it could be killed"
+    );
+    let t = expect_code(&sw(&killed, "all"), 0, "sweep after the kill");
+    assert!(t.contains("already in the CSV: 1"), "{t}");
+    assert_eq!(csv(&killed), c, "sweep resumed after SIGKILL differs");
     let lines: Vec<&str> = c.lines().collect();
     assert_eq!(lines[0], "step,metric,mean,stderr,n");
     assert_eq!(
