@@ -50,6 +50,11 @@ pub fn threads_of(threads: usize, r: usize, i: usize) -> usize {
     threads / r + usize::from(i < threads % r)
 }
 
+/// Replicas for a batch of `batch` on `threads` threads: `min(batch, threads)`, at least one.
+pub fn replicas_for(batch: usize, threads: usize) -> usize {
+    batch.min(threads).max(1)
+}
+
 /// The contiguous slices of `0..batch` for `r` replicas: sizes differ by at most one, larger ones first.
 pub fn slices(batch: usize, r: usize) -> Vec<Range<usize>> {
     let r = r.clamp(1, batch.max(1));
@@ -82,7 +87,7 @@ impl Split {
     /// The split of a batch of `batch` over `threads` threads (`R = min(batch, threads)` replicas).
     pub fn with_threads(batch: usize, threads: usize) -> Split {
         let threads = threads.max(1);
-        let r = batch.min(threads).max(1);
+        let r = replicas_for(batch, threads);
         let pools = (r > 1).then(|| {
             let mut cache = pool_cache().lock().unwrap_or_else(|e| e.into_inner());
             cache
@@ -206,9 +211,10 @@ impl<D: Denoiser + Send> BatchSplit<D> {
     /// Up to `min(batch, threads)` denoisers made by `make`, at the calling pool's thread count.
     pub fn new(batch: usize, make: impl Fn() -> D) -> Self {
         let threads = rayon::current_num_threads();
-        let r = batch.min(threads).max(1);
         Self {
-            parts: (0..r).map(|_| Mutex::new(make())).collect(),
+            parts: (0..replicas_for(batch, threads))
+                .map(|_| Mutex::new(make()))
+                .collect(),
             threads,
         }
     }

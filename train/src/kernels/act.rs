@@ -92,11 +92,7 @@ mod tests {
             .collect();
         let dy: Vec<f32> = (0..100_003).map(|i| (i % 37) as f32 * 0.1 - 1.8).collect();
         let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool")
-                .install(|| (silu_forward(&x), silu_backward(&x, &dy)))
+            crate::kernels::on_threads(threads, || (silu_forward(&x), silu_backward(&x, &dy)))
         };
         let one = run(1);
         assert_eq!(run(2), one);

@@ -201,22 +201,18 @@ mod tests {
         let n = a * b;
         let val = |i: usize, k: usize| ((i * k % 997) as f32 - 498.0) * 1e-3;
         let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool")
-                .install(|| {
-                    let g: Vec<f32> = (0..n).map(|i| val(i, 31)).collect();
-                    let (mut p, mut m, mut v): (Vec<f32>, Vec<f32>, Vec<f32>) = (
-                        (0..n).map(|i| val(i, 7)).collect(),
-                        (0..n).map(|i| val(i, 11)).collect(),
-                        (0..n).map(|i| val(i, 13).abs()).collect(),
-                    );
-                    step(&mut p, &g, &mut m, &mut v, &c);
-                    let (mut pt, mut mt, mut vt) = (p.clone(), m.clone(), v.clone());
-                    step_transposed(&mut pt, &g, &mut mt, &mut vt, (a, b), &c);
-                    (p, m, v, pt, mt, vt)
-                })
+            crate::kernels::on_threads(threads, || {
+                let g: Vec<f32> = (0..n).map(|i| val(i, 31)).collect();
+                let (mut p, mut m, mut v): (Vec<f32>, Vec<f32>, Vec<f32>) = (
+                    (0..n).map(|i| val(i, 7)).collect(),
+                    (0..n).map(|i| val(i, 11)).collect(),
+                    (0..n).map(|i| val(i, 13).abs()).collect(),
+                );
+                step(&mut p, &g, &mut m, &mut v, &c);
+                let (mut pt, mut mt, mut vt) = (p.clone(), m.clone(), v.clone());
+                step_transposed(&mut pt, &g, &mut mt, &mut vt, (a, b), &c);
+                (p, m, v, pt, mt, vt)
+            })
         };
         assert!(n >= 2 * PAR_CHUNK, "the test must reach the parallel path");
         let one = run(1);

@@ -1347,13 +1347,7 @@ mod tests {
     /// run at one thread count; `db` is the same bits.
     #[test]
     fn spatial_conv_gives_the_same_result_at_any_thread_count() {
-        let pool = |n| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .expect("pool")
-        };
-        let pools = [pool(1), pool(2), pool(3)];
+        let threads = [1, 2, 3];
         for (i, sh) in SHAPES.iter().enumerate() {
             let x = lcg(sh.x_len(), 21 + i as u64);
             let w = lcg(sh.co * sh.rows(), 23 + i as u64);
@@ -1361,19 +1355,18 @@ mod tests {
             let dy = lcg(sh.out_len(), 27 + i as u64);
             for bl in blockings(sh) {
                 for need_dx in [true, false] {
-                    let run = |p: &rayon::ThreadPool| {
-                        p.install(|| {
+                    let run = |t: usize| {
+                        crate::kernels::on_threads(t, || {
                             (
                                 spatial_forward_with(sh, &x, &w, &bias, bl),
                                 spatial_backward_with(sh, &x, &w, &dy, need_dx, bl),
                             )
                         })
                     };
-                    let (y1, (dx1, dw1, db1)) = run(&pools[0]);
-                    for p in &pools[1..] {
-                        let (y, (dx, dw, db)) = run(p);
-                        let again = run(p);
-                        let t = p.current_num_threads();
+                    let (y1, (dx1, dw1, db1)) = run(threads[0]);
+                    for &t in &threads[1..] {
+                        let (y, (dx, dw, db)) = run(t);
+                        let again = run(t);
                         assert_eq!(y, y1, "{sh:?} {bl:?} forward at {t} threads");
                         assert_eq!(dx, dx1, "{sh:?} {bl:?} dx at {t} threads");
                         assert_eq!(db, db1, "{sh:?} {bl:?} db at {t} threads");

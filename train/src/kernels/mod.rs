@@ -207,6 +207,17 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
     )
 }
 
+/// Runs `f` in a rayon pool of `threads` threads: the kernels read the pool's size to choose their split, so
+/// the thread-count tests run each kernel this way.
+#[cfg(test)]
+pub(crate) fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("a test thread pool")
+        .install(f)
+}
+
 /// Deterministic test values in `[-0.5, 0.5)` (a 64-bit LCG), shared by the kernel tests.
 #[cfg(test)]
 pub(crate) fn test_values(n: usize, seed: u64) -> Vec<f32> {

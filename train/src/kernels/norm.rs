@@ -257,15 +257,11 @@ mod tests {
         let dy = lcg(sh.len(), 4);
         let (w, b) = (lcg(sh.c, 5), lcg(sh.c, 6));
         let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool")
-                .install(|| {
-                    let (y, mean, rstd) = forward(&sh, &x, &w, &b, 1e-5);
-                    let grads = backward(&sh, &x, &w, &mean, &rstd, &dy);
-                    (y, mean, rstd, grads)
-                })
+            crate::kernels::on_threads(threads, || {
+                let (y, mean, rstd) = forward(&sh, &x, &w, &b, 1e-5);
+                let grads = backward(&sh, &x, &w, &mean, &rstd, &dy);
+                (y, mean, rstd, grads)
+            })
         };
         let one = run(1);
         assert_eq!(run(2), one);

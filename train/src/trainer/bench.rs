@@ -207,9 +207,7 @@ pub fn bench(
         ema: median(p2),
     };
     let train_others_cpu_s = (machine_busy_seconds() - busy0 - train_cpu_s).max(0.0);
-    let mut sorted = times.clone();
-    sorted.sort_by(f64::total_cmp);
-    let median = sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN);
+    let train_step_median_s = median(times.clone());
 
     let eval_model = model.valid();
     let xc = data([sample_batch, 3, h, w], device);
@@ -243,9 +241,7 @@ pub fn bench(
     }
     let sample_cpu_s = cpu_seconds() - cpu0;
     let sample_others_cpu_s = (machine_busy_seconds() - busy0 - sample_cpu_s).max(0.0);
-    let mut sorted_runs = sample_runs_s.clone();
-    sorted_runs.sort_by(f64::total_cmp);
-    let sample_s = sorted_runs[sorted_runs.len() / 2];
+    let sample_s = median(sample_runs_s.clone());
 
     let (mut bytes, mut save_rate, mut load_rate) = (0u64, 0.0, 0.0);
     if checkpoint_io {
@@ -296,7 +292,7 @@ pub fn bench(
         params,
         batch,
         sample_batch,
-        train_step_median_s: median,
+        train_step_median_s,
         train_step_s: times,
         sample_steps,
         sample_s,

@@ -110,3 +110,47 @@ pub fn read_losses(path: &Path) -> std::io::Result<Vec<(u64, f32)>> {
         })
         .collect())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(step: u64, samples: usize) -> Row {
+        Row {
+            step,
+            loss: 0.5,
+            grad_norm: 1.0,
+            lr: 1e-4,
+            samples_per_s: 2.0,
+            seconds: 1.0,
+            samples,
+        }
+    }
+
+    /// A file written before the `samples` column (a resumed old run) gets today's header, its rows an empty
+    /// `samples` field, rows past the checkpoint dropped; new rows carry the count.
+    #[test]
+    fn an_old_metrics_file_gains_the_samples_column() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
+        std::fs::write(
+            &path,
+            format!("{HEADER_V0}\n1,5e-1,1e0,1e-4,2.000,1.0000\n2,4e-1,1e0,1e-4,2.000,1.0000\n3,3e-1,1e0,1e-4,2.000,1.0000\n"),
+        )
+        .unwrap();
+        let mut m = Metrics::open(&path, 2).unwrap();
+        m.append(&row(3, 8)).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], HEADER);
+        assert_eq!(lines[1], "1,5e-1,1e0,1e-4,2.000,1.0000,");
+        assert_eq!(lines[2], "2,4e-1,1e0,1e-4,2.000,1.0000,");
+        assert_eq!(lines[3].rsplit(',').next(), Some("8"), "{}", lines[3]);
+        assert_eq!(lines.len(), 4, "{text}");
+        assert_eq!(read_losses(&path).unwrap().len(), 3);
+        // Opening a current file again changes nothing.
+        drop(m);
+        Metrics::open(&path, 3).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), text);
+    }
+}

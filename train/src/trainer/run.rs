@@ -418,7 +418,7 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         }
         let ts = Instant::now();
         let mut loss_value = 0.0f32;
-        let mut grads = None;
+        let mut grads = Vec::with_capacity(cfg.train.grad_accum);
         let mut samples = 0usize;
         for _ in 0..cfg.train.grad_accum {
             let batch: Batch = loader.next().ok_or(TrainError::LoaderEnded)??;
@@ -437,14 +437,13 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 cfg.train.grad_accum,
             )?;
             loss_value += part.loss;
-            grads = Some(match grads {
-                None => part.grads,
-                Some(g) => step::add_grads(&model, g, part.grads),
-            });
+            grads.push(part.grads);
         }
-        let Some(grads) = grads else {
+        if grads.is_empty() {
             return Err(TrainError::LoaderEnded);
-        };
+        }
+        // The micro-batches' gradients, summed in order (gradient accumulation).
+        let grads = crate::parallel::sum_grads(&model, grads);
         if !loss_value.is_finite() {
             return Err(TrainError::NonFinite {
                 step: step + 1,

@@ -102,8 +102,3 @@ pub fn loss_and_grads(
         replicas: split.replicas(),
     })
 }
-
-/// `a + b` for the gradients of two micro-batches of one step (gradient accumulation).
-pub fn add_grads(model: &AvdcUnet, a: GradientsParams, b: GradientsParams) -> GradientsParams {
-    sum_grads(model, vec![a, b])
-}
