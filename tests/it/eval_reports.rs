@@ -7,7 +7,8 @@
 //! Why these checks: a set must fix the clips (same arguments → same file; the clips a set names are the
 //! pixels the loader gives for them; another dataset is refused), a report must be re-runnable (same command
 //! → same bytes apart from `timing`), a sweep must survive interruption (a partial sweep continued, and one
-//! killed with SIGKILL and run again, give the CSV an uninterrupted one gives), and a grid must show distinct, reproducible draws.
+//! killed with SIGKILL and run again, give the CSV an uninterrupted one gives), and a grid must show
+//! distinct, reproducible draws.
 
 use crate::train_support;
 
@@ -59,19 +60,24 @@ fn other_dataset() -> PathBuf {
     .clone()
 }
 
-/// `avdc-eval --run RUN --data DS --sampling ddim:2 --out OUT` plus `extra`.
-fn eval(out: &Path, extra: &[&str]) -> std::process::Output {
+/// `avdc-eval --run RUN --data DATA --out OUT --sampling ddim:2` plus `extra`.
+fn eval_args(data: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
     let mut a = args(&["--run"]);
     a.extend([
         p(&trained_run()),
         "--data".into(),
-        p(&dataset()),
+        p(data),
         "--out".into(),
         p(out),
     ]);
     a.extend(args(&["--sampling", "ddim:2"]));
     a.extend(args(extra));
-    run("avdc-eval", &a)
+    a
+}
+
+/// [`eval_args`] on the bundled dataset, run to completion.
+fn eval(out: &Path, extra: &[&str]) -> std::process::Output {
+    run("avdc-eval", &eval_args(&dataset(), out, extra))
 }
 
 fn eval_set_cmd(out: &Path, seed: &str) -> std::process::Output {
@@ -178,16 +184,11 @@ fn eval_sets_are_deterministic_match_the_loader_and_refuse_another_dataset() {
     );
 
     // Another dataset (other videos) is refused, naming the digests; nothing is reported.
-    let mut other = args(&["--run"]);
-    other.extend([
-        p(&trained_run()),
-        "--data".into(),
-        p(&other_dataset()),
-        "--eval-set".into(),
-        p(&a),
-        "--out".into(),
-        p(&tmp.path().join("refused")),
-    ]);
+    let other = eval_args(
+        &other_dataset(),
+        &tmp.path().join("refused"),
+        &["--eval-set", &p(&a)],
+    );
     let t = expect_code(&run("avdc-eval", &other), 1, "eval on another dataset");
     assert!(
         t.contains("another dataset") && t.contains("videos digest"),
@@ -200,18 +201,11 @@ fn eval_sets_are_deterministic_match_the_loader_and_refuse_another_dataset() {
             .exists()
     );
     // The same videos stored differently (other shards) are accepted, with a warning.
-    let mut resharded = args(&["--run"]);
-    resharded.extend([
-        p(&trained_run()),
-        "--data".into(),
-        p(&sharded_dataset()),
-        "--eval-set".into(),
-        p(&a),
-        "--out".into(),
-        p(&tmp.path().join("resharded")),
-        "--sampling".into(),
-        "ddim:2".into(),
-    ]);
+    let resharded = eval_args(
+        &sharded_dataset(),
+        &tmp.path().join("resharded"),
+        &["--eval-set", &p(&a)],
+    );
     let t = expect_code(&run("avdc-eval", &resharded), 0, "eval on resharded copy");
     assert!(t.contains("stored differently"), "{t}");
     assert_eq!(
@@ -346,22 +340,11 @@ fn sweeps_resume_to_the_csv_of_an_uninterrupted_sweep() {
     assert_eq!(csv(&part), c, "resumed sweep differs");
     // A sweep killed (SIGKILL) once its first step's rows are in the CSV, then run again, gives it too.
     let killed = tmp.path().join("killed");
-    let mut a = args(&["--run"]);
-    a.extend([
-        p(&trained_run()),
-        "--data".into(),
-        p(&dataset()),
-        "--out".into(),
-        p(&killed),
-    ]);
-    a.extend(args(&[
-        "--sampling",
-        "ddim:2",
-        "--samples",
-        "2",
-        "--checkpoints",
-        "all",
-    ]));
+    let a = eval_args(
+        &dataset(),
+        &killed,
+        &["--samples", "2", "--checkpoints", "all"],
+    );
     let mut child = cmd("avdc-eval", &a)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -531,9 +514,9 @@ fn sample_grids_hold_one_distinct_recorded_draw_per_row() {
     let img = image::open(&grid).unwrap().to_rgb8();
     assert_eq!(img.dimensions(), (4 * 256 + 3 * 2, 4 * 256 + 3 * 2));
     let cell = |r: u32, c: u32| block(&img, c * 258, r * 258, 256, 256);
-    // The truth row is the truth frames; every draw starts from the same first frame.
-    for r in 2..4 {
-        assert_eq!(cell(r, 0), cell(1, 0), "row {r}: first frame");
+    // Every draw starts from the first frame the truth row starts from.
+    for r in 1..4 {
+        assert_eq!(cell(r, 0), cell(0, 0), "row {r}: first frame");
     }
     // Each draw is a different draw: no two rows' predicted frames are equal, nor equal to the truth.
     for c in 1..4 {
