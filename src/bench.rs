@@ -17,9 +17,10 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use avdc_datasets::codec;
-use avdc_ingest::avdc::MetaworldReader;
 use avdc_ingest::bench::median;
+use avdc_ingest::metaworld::MetaworldReader;
 use avdc_ingest::pipeline::{self, CodecChoice, FrameOptions, IngestConfig};
+use avdc_ingest::registry::Format;
 use avdc_ingest::source::SourceReader;
 
 use crate::exit;
@@ -100,7 +101,7 @@ fn ingest_once(dir: &Path, jobs: usize, frames: FrameOptions) -> anyhow::Result<
     let mut cfg = IngestConfig::new(vec![dir.to_path_buf()], out.path().join("ds"));
     cfg.jobs = jobs;
     cfg.frames = frames;
-    cfg.format = Some("metaworld".into());
+    cfg.format = Some(Format::Metaworld);
     let t = Instant::now();
     let report = pipeline::ingest(&cfg)?;
     let secs = t.elapsed().as_secs_f64();

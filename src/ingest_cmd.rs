@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use avdc_datasets::shard::DEFAULT_SHARD_BYTES;
 use avdc_ingest::pipeline::{self, CodecChoice, FrameOptions, IngestConfig, IngestError};
-use avdc_ingest::registry::ReaderOptions;
+use avdc_ingest::registry::{Format, ReaderOptions};
 
 use crate::exit;
 
@@ -27,9 +27,9 @@ pub struct IngestArgs {
     /// Output dataset folder (created; must be empty unless --resume).
     #[arg(long)]
     pub out: PathBuf,
-    /// Reader to use for every input: metaworld, ithor, bridge_raw, bridge_numpy, rlds, videos, frames, lerobot.
-    #[arg(long)]
-    pub format: Option<String>,
+    /// Reader to use for every input (default: detected per input).
+    #[arg(long, value_enum)]
+    pub format: Option<Format>,
     /// Worker threads (output bytes are identical for any value); 1 runs everything on one thread, for a one-CPU
     /// job-array slot. Default: the number of CPUs.
     #[arg(long)]
@@ -51,8 +51,8 @@ pub struct IngestArgs {
     #[arg(long, value_name = "WxH")]
     pub center_crop: Option<String>,
     /// Store frames as png, jpeg or raw (RGB8). Default: keep the source's PNG/JPEG bytes (decoded sources: png).
-    #[arg(long)]
-    pub codec: Option<String>,
+    #[arg(long, value_enum, ignore_case = true)]
+    pub codec: Option<CodecChoice>,
     /// JPEG quality for --codec jpeg (1..=100).
     #[arg(long, default_value_t = 90)]
     pub jpeg_quality: u8,
@@ -71,9 +71,6 @@ pub struct IngestArgs {
     /// No progress output.
     #[arg(long, short)]
     pub quiet: bool,
-    /// Testing aid: stop as if killed once this many shards are complete.
-    #[arg(long, hide = true)]
-    pub stop_after_shards: Option<usize>,
 }
 
 /// Parses a byte count with an optional K/M/G (binary) suffix.
@@ -101,13 +98,7 @@ pub fn config(args: &IngestArgs) -> Result<IngestConfig, String> {
             .map(|s| pipeline::parse_size(s).map_err(|e| format!("{flag}: {e}")))
             .transpose()
     };
-    let codec = args
-        .codec
-        .as_deref()
-        .map(|c| {
-            CodecChoice::parse(c).ok_or_else(|| format!("--codec `{c}`: expected png, jpeg or raw"))
-        })
-        .transpose()?;
+    let codec = args.codec;
     let shard_of = match &args.shard_of {
         Some(s) => Some(pipeline::parse_shard_of(s)?),
         None => pipeline::shard_of_from_env(&|k| std::env::var(k).ok())?,
@@ -122,7 +113,7 @@ pub fn config(args: &IngestArgs) -> Result<IngestConfig, String> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let mut cfg = IngestConfig::new(args.inputs.clone(), args.out.clone());
-    cfg.format = args.format.clone();
+    cfg.format = args.format;
     cfg.jobs = jobs;
     cfg.resume = args.resume;
     cfg.shard_of = shard_of;
@@ -138,7 +129,6 @@ pub fn config(args: &IngestArgs) -> Result<IngestConfig, String> {
         max_side: args.max_side,
     };
     cfg.quiet = args.quiet;
-    cfg.stop_after_shards = args.stop_after_shards;
     Ok(cfg)
 }
 

@@ -346,8 +346,11 @@ impl CheckpointStore {
     }
 }
 
-/// Test hook for crash-safety tests: when the environment variable `AVDC_FAULT_CHECKPOINT_AFTER_FILES=N` is set,
-/// the process aborts (like `kill -9`: no destructors, no flush) right after writing the N-th file of a checkpoint.
+/// Test hook for crash-safety tests, compiled only with the `fault-injection` feature (the crate's own tests and
+/// the workspace's end-to-end tests turn it on through dev-dependencies; a plain build has no hook): when the
+/// environment variable `AVDC_FAULT_CHECKPOINT_AFTER_FILES=N` is set, the process aborts (like `kill -9`: no
+/// destructors, no flush) right after writing the N-th file of a checkpoint.
+#[cfg(feature = "fault-injection")]
 fn fault_point(files_written: usize) {
     if let Ok(v) = std::env::var("AVDC_FAULT_CHECKPOINT_AFTER_FILES")
         && v.trim().parse::<usize>().ok() == Some(files_written)
@@ -355,6 +358,10 @@ fn fault_point(files_written: usize) {
         std::process::abort();
     }
 }
+
+/// Without the `fault-injection` feature there is no hook.
+#[cfg(not(feature = "fault-injection"))]
+fn fault_point(_files_written: usize) {}
 
 /// Reads and verifies one checkpoint folder anywhere on disk: `state.json` parses, every file it lists has
 /// the recorded size and sha256, and every `*.safetensors` file is structurally sound (see [`check_safetensors`]).

@@ -94,7 +94,7 @@ fn ours(video: &Path, info: &VideoInfo, enc: FrameEncoding) -> (f64, usize, usiz
 /// scale while decoding).
 fn cli_config(video: &Path, out: PathBuf, resize: Option<(u32, u32)>) -> IngestConfig {
     let mut cfg = IngestConfig::new(vec![video.to_path_buf()], out);
-    cfg.format = Some("videos".into());
+    cfg.format = Some(avdc_ingest::registry::Format::Videos);
     cfg.jobs = std::thread::available_parallelism().map_or(1, |n| n.get());
     cfg.frames.resize = resize;
     cfg.reader.resize = resize;

@@ -20,8 +20,8 @@ use std::path::Path;
 use avdc_datasets::{Frame, TextSource, VideoRecord};
 use avdc_pickle::{DtypeKind, Value};
 
-use crate::avdc::relative_key;
 use crate::bridge_raw::{numbered, walk_dirs};
+use crate::source::relative_key;
 use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
 
 /// The `bridge_numpy` reader.

@@ -27,10 +27,10 @@ use std::path::{Path, PathBuf};
 use avdc_datasets::{Frame, TextSource, VideoRecord};
 use avdc_pickle::Value;
 
-use crate::avdc::relative_key;
 use crate::input_files::{
     InputFileError, check_input_file, link_outside, read_input_file, sequence_gap,
 };
+use crate::source::relative_key;
 use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
 
 /// Deepest folder nesting searched below an input root (guards against symlink loops).

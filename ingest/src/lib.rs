@@ -4,14 +4,16 @@
 //! hands the videos, in a deterministic order, to the shard writer of `avdc-datasets`.
 #![deny(missing_docs)]
 
-pub mod avdc;
+pub mod avdc_layout;
 pub mod bench;
 pub mod bridge_numpy;
 pub mod bridge_raw;
 pub mod captions;
 pub mod frames;
 pub mod input_files;
+pub mod ithor;
 pub mod lerobot;
+pub mod metaworld;
 pub mod pipeline;
 pub mod registry;
 pub mod rlds;

@@ -25,6 +25,21 @@ pub struct Unit {
     pub root: PathBuf,
 }
 
+/// `path` relative to `root`, with `/` separators (the path itself when it is not below `root`): the usual
+/// [`Unit::key`].
+pub fn relative_key(path: &Path, root: &Path) -> String {
+    let rel = path.strip_prefix(root).unwrap_or(path);
+    let parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    if parts.is_empty() {
+        ".".to_string()
+    } else {
+        parts.join("/")
+    }
+}
+
 /// Rejects and warnings are the manifest's own types, so that what a reader reports is what the manifest lists.
 pub use avdc_datasets::manifest::{Reject, Warning};
 

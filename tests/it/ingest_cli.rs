@@ -331,12 +331,18 @@ fn resume_after_interruption_gives_the_same_bytes() {
     assert!(shards >= 2, "{shards} shards: too few to interrupt between");
     let stop = (shards / 2).to_string();
     let part = tmp.path().join("part");
-    let r = ingest(
-        &input,
-        &part,
-        &["--shard-size", "1M", "--stop-after-shards", &stop],
+    // The test hook of avdc-ingest's `fault-injection` feature (on in test builds: the root's dev-dependencies).
+    let r = run(
+        INGEST,
+        &[&input, &"--out", &part, &"-q", &"--shard-size", &"1M"],
+        &[("AVDC_FAULT_STOP_AFTER_SHARDS", &stop)],
     );
     assert_eq!(r.code, 1, "{}", r.stderr);
+    assert!(
+        r.stderr.contains(&format!("stopped after {stop} shards")),
+        "the hook must have stopped the run: {}",
+        r.stderr
+    );
     assert!(!part.join("manifest.json").exists());
     assert!(part.join("progress.json").exists());
     assert!(
@@ -604,4 +610,84 @@ fn verify_names_a_damaged_shard_and_an_undecodable_frame() {
         r.stdout
     );
     assert!(r.stdout.contains("1 problem in"), "{}", r.stdout);
+}
+
+/// `--format` and `--codec` take one of a fixed set of values: `-h` and `--help` list the choices (the readers
+/// with what each looks for), another value is a usage error (exit 2) naming the flag and the choices before
+/// anything is written, and the spellings the README uses (and `jpg`, any case, for the codec) are accepted.
+#[test]
+fn choice_flags_list_their_values_and_refuse_others_as_usage_errors() {
+    use avdc::ingest_cmd::{IngestArgs, config};
+    use avdc_ingest::pipeline::CodecChoice;
+    use avdc_ingest::registry::{Format, names};
+    use clap::Parser;
+
+    let short = run(INGEST, &[&"-h"], &[]);
+    assert_eq!(short.code, 0, "{}", short.stderr);
+    for choices in [names().join(", "), "png, jpeg, raw".into()] {
+        let listed = format!("[possible values: {choices}]");
+        assert!(
+            short.stdout.contains(&listed),
+            "-h lacks {listed}:\n{}",
+            short.stdout
+        );
+    }
+    // --help: a line per choice; a reader's says what it looks for.
+    let long = run(INGEST, &[&"--help"], &[]);
+    assert_eq!(long.code, 0, "{}", long.stderr);
+    let lines: Vec<&str> = long.stdout.lines().map(str::trim).collect();
+    for name in names().into_iter().chain(["png", "jpeg", "raw"]) {
+        assert!(
+            lines.iter().any(|l| l.starts_with(&format!("- {name}"))),
+            "--help lacks the choice `{name}`:\n{}",
+            long.stdout
+        );
+    }
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("- bridge_raw") && l.contains("Bridge raw trajectories")),
+        "--help says what each reader looks for:\n{}",
+        long.stdout
+    );
+
+    let input = shared_data("metaworld-avdc-dense");
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    for (flag, bad, choice) in [
+        ("--format", "nope", "bridge_numpy"),
+        ("--codec", "webp", "jpeg"),
+    ] {
+        let r = ingest(&input, &out, &[flag, bad]);
+        assert_eq!(r.code, 2, "{flag} {bad}: {}", r.stderr);
+        assert!(
+            r.stderr.contains(flag) && r.stderr.contains(bad) && r.stderr.contains(choice),
+            "{flag} {bad}: {}",
+            r.stderr
+        );
+        assert!(!out.exists(), "{flag} {bad}: nothing may be written");
+    }
+    // Dashes for underscores are not a format name.
+    assert_eq!(ingest(&input, &out, &["--format", "bridge-raw"]).code, 2);
+
+    let parse = |extra: &[&str]| {
+        let argv = ["avdc-ingest", "in", "--out", "ds"].iter().chain(extra);
+        config(&IngestArgs::try_parse_from(argv).unwrap()).unwrap()
+    };
+    for f in Format::ALL {
+        assert_eq!(parse(&["--format", f.name()]).format, Some(f));
+    }
+    assert_eq!(parse(&[]).format, None);
+    for (spelling, codec) in [
+        ("png", CodecChoice::Png),
+        ("jpeg", CodecChoice::Jpeg),
+        ("jpg", CodecChoice::Jpeg),
+        ("JPG", CodecChoice::Jpeg),
+        ("raw", CodecChoice::Raw),
+        ("RAW", CodecChoice::Raw),
+    ] {
+        let cfg = parse(&["--codec", spelling]);
+        assert_eq!(cfg.frames.codec, Some(codec), "--codec {spelling}");
+    }
+    assert_eq!(parse(&[]).frames.codec, None);
 }

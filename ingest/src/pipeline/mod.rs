@@ -46,10 +46,10 @@ use sha2::{Digest, Sha256};
 
 pub use process::{CodecChoice, FrameOptions, Processed, process_loaded, process_video};
 pub use state::{
-    PROGRESS_FILE, Progress, ShardDone, parse_shard_of, part_range, shard_of_from_env,
+    PROGRESS_FILE, ResumeRecord, ShardDone, parse_shard_of, part_range, shard_of_from_env,
 };
 
-use crate::registry::{self, ReaderOptions};
+use crate::registry::{self, Format, ReaderOptions};
 use crate::source::{Reject, SourceReader, Unit};
 use work::{Reorder, Work};
 
@@ -66,7 +66,7 @@ pub struct IngestConfig {
     /// Output dataset folder.
     pub out: PathBuf,
     /// `--format` (None: auto-detect per input).
-    pub format: Option<String>,
+    pub format: Option<Format>,
     /// Threads doing the per-unit and per-frame work (1: everything on the calling thread's turn, see the
     /// module docs).
     pub jobs: usize,
@@ -84,8 +84,35 @@ pub struct IngestConfig {
     pub reader: ReaderOptions,
     /// No progress output.
     pub quiet: bool,
-    /// Testing aid: stop (as if killed) right after this many shards of this run are complete.
+    /// Test hook (feature `fault-injection` only): stop (as if killed) right after this many shards of this run
+    /// are complete. Unset, [`FAULT_STOP_AFTER_SHARDS_ENV`] sets it.
+    #[cfg(feature = "fault-injection")]
     pub stop_after_shards: Option<usize>,
+}
+
+/// Test hook (feature `fault-injection` only): the environment variable that makes a run stop as if killed once
+/// this many shards of it are complete, for the end-to-end resume tests of the `avdc-ingest` binary. A plain
+/// build has neither the variable nor [`IngestConfig::stop_after_shards`]; the tests get the feature through
+/// dev-dependencies (this crate's and the workspace root's).
+#[cfg(feature = "fault-injection")]
+pub const FAULT_STOP_AFTER_SHARDS_ENV: &str = "AVDC_FAULT_STOP_AFTER_SHARDS";
+
+/// The shard count after which this run stops (the `fault-injection` test hook), `None` to run to the end.
+#[cfg(feature = "fault-injection")]
+fn stop_after_shards(cfg: &IngestConfig) -> Result<Option<usize>, IngestError> {
+    if cfg.stop_after_shards.is_some() {
+        return Ok(cfg.stop_after_shards);
+    }
+    std::env::var(FAULT_STOP_AFTER_SHARDS_ENV)
+        .ok()
+        .map(|v| {
+            v.trim().parse::<usize>().map_err(|_| {
+                IngestError::Usage(format!(
+                    "{FAULT_STOP_AFTER_SHARDS_ENV}={v} is not a shard count"
+                ))
+            })
+        })
+        .transpose()
 }
 
 impl IngestConfig {
@@ -103,6 +130,7 @@ impl IngestConfig {
             shard_bytes: DEFAULT_SHARD_BYTES,
             reader: ReaderOptions::default(),
             quiet: true,
+            #[cfg(feature = "fault-injection")]
             stop_after_shards: None,
         }
     }
@@ -186,7 +214,9 @@ pub enum IngestError {
     /// Writing the manifest or its companions failed.
     #[error(transparent)]
     Manifest(#[from] avdc_datasets::manifest::ManifestError),
-    /// The run stopped on request (`stop_after_shards`), leaving an unfinished folder.
+    /// The run stopped on request (the `fault-injection` test hook `stop_after_shards`), leaving an unfinished
+    /// folder.
+    #[cfg(feature = "fault-injection")]
     #[error("stopped after {0} shards (unfinished; continue with --resume)")]
     Stopped(usize),
     /// A bug of ours, not of the input (the folder is left unfinished; `--resume` continues it).
@@ -251,14 +281,6 @@ pub fn validate(cfg: &IngestConfig) -> Result<(), IngestError> {
             cfg.shard_bytes
         ));
     }
-    if let Some(f) = &cfg.format
-        && registry::find(f).is_none()
-    {
-        return usage(format!(
-            "--format {f}: unknown (known: {})",
-            registry::names().join(", ")
-        ));
-    }
     Ok(())
 }
 
@@ -297,16 +319,16 @@ fn resolve_readers(cfg: &IngestConfig) -> Result<Vec<Readers>, IngestError> {
                 .transpose()
                 .map_err(|reason| IngestError::BrokenMarker {
                     input: input.clone(),
-                    reader: e.name.into(),
+                    reader: e.name().into(),
                     reason,
                 })
         };
         let mut readers: Readers = Vec::new();
-        if let Some(f) = &cfg.format {
+        if let Some(f) = cfg.format {
             let i = registry::READERS
                 .iter()
-                .position(|e| e.name == f)
-                .ok_or_else(|| IngestError::Usage(format!("--format {f}")))?;
+                .position(|e| e.format == f)
+                .ok_or_else(|| IngestError::Internal(format!("--format {f}: not in READERS")))?;
             claims(&registry::READERS[i])?;
             readers.push((i, construct(i)?));
         } else {
@@ -372,12 +394,12 @@ fn construct_error(input: &Path, e: &registry::ReaderEntry, reason: String) -> I
     {
         return IngestError::NeedsFfmpeg {
             input: input.to_path_buf(),
-            reader: e.name.into(),
+            reader: e.name().into(),
             reason: why.to_string(),
         };
     }
     IngestError::Reader {
-        name: e.name.into(),
+        name: e.name().into(),
         reason,
     }
 }
@@ -404,7 +426,7 @@ enum OutState {
     /// Empty (or a fresh start).
     Fresh,
     /// An unfinished ingest to continue.
-    Resume(Progress),
+    Resume(ResumeRecord),
     /// `--resume` on a finished dataset: there is nothing to do.
     Complete,
 }
@@ -502,13 +524,13 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState, bool), IngestError
         let p = out.join(n);
         fs::remove_file(&p).map_err(io_err(&p))?;
     }
-    let progress = Progress::read(out).map_err(|reason| IngestError::Output {
+    let record = ResumeRecord::read(out).map_err(|reason| IngestError::Output {
         path: out.clone(),
         reason,
     })?;
     Ok((
         lock,
-        progress.map_or(OutState::Fresh, OutState::Resume),
+        record.map_or(OutState::Fresh, OutState::Resume),
         created,
     ))
 }
@@ -546,10 +568,10 @@ fn refuse_non_utf8(units: &mut Vec<(&dyn SourceReader, Unit)>, rejects: &mut Vec
     });
 }
 
-/// Keeps the longest prefix of `progress.shards` whose files verify by size and sha256; removes other shard files.
-fn verified_prefix(out: &Path, progress: &mut Progress) -> Result<(), IngestError> {
+/// Keeps the longest prefix of `record.shards` whose files verify by size and sha256; removes other shard files.
+fn verified_prefix(out: &Path, record: &mut ResumeRecord) -> Result<(), IngestError> {
     let mut keep = 0;
-    for done in &progress.shards {
+    for done in &record.shards {
         let path = out.join(&done.entry.file);
         let ok = is_plain_file_name(&done.entry.file)
             && matches!(file_sha256(&path), Ok((sha, bytes)) if sha == done.entry.sha256 && bytes == done.entry.bytes);
@@ -558,8 +580,8 @@ fn verified_prefix(out: &Path, progress: &mut Progress) -> Result<(), IngestErro
         }
         keep += 1;
     }
-    progress.shards.truncate(keep);
-    let kept: Vec<&str> = progress
+    record.shards.truncate(keep);
+    let kept: Vec<&str> = record
         .shards
         .iter()
         .map(|d| d.entry.file.as_str())
@@ -570,18 +592,20 @@ fn verified_prefix(out: &Path, progress: &mut Progress) -> Result<(), IngestErro
             fs::remove_file(e.path()).map_err(io_err(&e.path()))?;
         }
     }
-    let (r, w) = progress
+    let (r, w) = record
         .shards
         .last()
         .map_or((0, 0), |d| (d.rejects, d.warnings));
-    progress.rejects.truncate(r);
-    progress.warnings.truncate(w);
+    record.rejects.truncate(r);
+    record.warnings.truncate(w);
     Ok(())
 }
 
 /// Runs an ingest. Rejected inputs do not make it fail: they are in the report's manifest.
 pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
     validate(cfg)?;
+    #[cfg(feature = "fault-injection")]
+    let stop_after = stop_after_shards(cfg)?;
     let readers = resolve_readers(cfg)?;
     let formats: Vec<(PathBuf, Vec<String>)> = cfg
         .inputs
@@ -591,7 +615,7 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
             (
                 p.clone(),
                 rs.iter()
-                    .map(|(i, _)| registry::READERS[*i].name.to_string())
+                    .map(|(i, _)| registry::READERS[*i].name().to_string())
                     .collect(),
             )
         })
@@ -651,6 +675,8 @@ pub fn ingest(cfg: &IngestConfig) -> Result<IngestReport, IngestError> {
         config,
         config_digest,
         units_digest,
+        #[cfg(feature = "fault-injection")]
+        stop_after,
     };
     let result = write_dataset(cfg, run, previous);
     if result.is_err() {
@@ -677,13 +703,16 @@ struct Run<'a> {
     config: serde_json::Value,
     config_digest: String,
     units_digest: String,
+    /// Stop after this many new shards (the `fault-injection` test hook).
+    #[cfg(feature = "fault-injection")]
+    stop_after: Option<usize>,
 }
 
 /// The writing half of [`ingest`], in the locked output folder.
 fn write_dataset(
     cfg: &IngestConfig,
     run: Run<'_>,
-    previous: Option<Progress>,
+    previous: Option<ResumeRecord>,
 ) -> Result<IngestReport, IngestError> {
     let Run {
         units,
@@ -693,8 +722,10 @@ fn write_dataset(
         config,
         config_digest,
         units_digest,
+        #[cfg(feature = "fault-injection")]
+        stop_after,
     } = run;
-    let mut progress = match previous {
+    let mut record = match previous {
         Some(mut p) => {
             if p.config_digest != config_digest || p.units_digest != units_digest {
                 return Err(IngestError::Output {
@@ -710,10 +741,10 @@ fn write_dataset(
             p
         }
         None => {
-            // Shard files without a progress record cannot be trusted: start over.
+            // Shard files without a resume record cannot be trusted: start over.
             verified_prefix(
                 &cfg.out,
-                &mut Progress {
+                &mut ResumeRecord {
                     config_digest: String::new(),
                     units_digest: String::new(),
                     shards: vec![],
@@ -721,7 +752,7 @@ fn write_dataset(
                     warnings: vec![],
                 },
             )?;
-            Progress {
+            ResumeRecord {
                 config_digest,
                 units_digest,
                 shards: vec![],
@@ -730,15 +761,15 @@ fn write_dataset(
             }
         }
     };
-    let resumed_shards = progress.shards.len();
-    let (start_unit, skip_videos) = progress
+    let resumed_shards = record.shards.len();
+    let (start_unit, skip_videos) = record
         .shards
         .last()
         .map_or((0, 0), |d| (d.next_unit, d.next_video));
 
     // Metadata of what is already written (for stats and duplicate ids).
     let mut metas: Vec<VideoMeta> = Vec::new();
-    for d in &progress.shards {
+    for d in &record.shards {
         metas.extend(ShardReader::open(&cfg.out.join(&d.entry.file))?.all_meta()?);
     }
     let mut seen: HashMap<String, usize> = metas
@@ -747,13 +778,13 @@ fn write_dataset(
         .map(|(i, m)| (m.video_id.clone(), i))
         .collect();
 
-    let last = progress.shards.last().map(|d| &d.entry);
+    let last = record.shards.last().map(|d| &d.entry);
     let mut writer = ShardWriter::new(
         &cfg.out,
         ShardWriterOptions {
             target_bytes: cfg.shard_bytes,
             prefix: "shard".into(),
-            first_shard: progress.shards.len(),
+            first_shard: record.shards.len(),
             first_global_index: last.map_or(0, |e| e.first_global_index + e.rows),
         },
     );
@@ -785,11 +816,14 @@ fn write_dataset(
         start_unit,
         skip_videos,
         writer: &mut writer,
-        progress: &mut progress,
+        resume: &mut record,
         metas: &mut metas,
         seen: &mut seen,
         reporter: &mut reporter,
+        #[cfg(feature = "fault-injection")]
         new_shards: 0,
+        #[cfg(feature = "fault-injection")]
+        stop_after,
         frames_total,
     };
 
@@ -812,20 +846,20 @@ fn write_dataset(
     reporter.finish();
     result?;
 
-    // No progress record for the last shard: the manifest, written next, is the record of a finished run. If
+    // No resume record for the last shard: the manifest, written next, is the record of a finished run. If
     // the run dies in between, `--resume` finds the last shard unrecorded, deletes it and writes it again.
     if let Some(entry) = writer.finish()? {
-        progress.shards.push(ShardDone {
+        record.shards.push(ShardDone {
             entry,
             next_unit: total,
             next_video: 0,
-            rejects: progress.rejects.len(),
-            warnings: progress.warnings.len(),
+            rejects: record.rejects.len(),
+            warnings: record.warnings.len(),
         });
     }
     if metas.is_empty() {
         // Nothing to write a dataset of: no manifest, no shard, no resume record, so the folder can be reused.
-        for d in &progress.shards {
+        for d in &record.shards {
             let p = cfg.out.join(&d.entry.file);
             fs::remove_file(&p).map_err(io_err(&p))?;
         }
@@ -833,13 +867,13 @@ fn write_dataset(
         if progress_path.exists() {
             fs::remove_file(&progress_path).map_err(io_err(&progress_path))?;
         }
-        return Err(nothing(cfg, &formats, found_units, units.len(), &progress));
+        return Err(nothing(cfg, &formats, found_units, units.len(), &record));
     }
-    let shards: Vec<ShardEntry> = progress.shards.iter().map(|d| d.entry.clone()).collect();
+    let shards: Vec<ShardEntry> = record.shards.iter().map(|d| d.entry.clone()).collect();
     let manifest = Manifest {
         part: cfg.shard_of.map(|(index, count)| PartInfo { index, count }),
-        rejects: progress.rejects.clone(),
-        warnings: progress.warnings.clone(),
+        rejects: record.rejects.clone(),
+        warnings: record.warnings.clone(),
         ..Manifest::new("avdc-ingest", TOOL_VERSION, config, shards)
     };
     let stats = stats_of(&metas, &manifest);
@@ -864,7 +898,7 @@ fn nothing(
     formats: &[(PathBuf, Vec<String>)],
     found_units: usize,
     part_units: usize,
-    progress: &Progress,
+    record: &ResumeRecord,
 ) -> IngestError {
     let looked: Vec<String> = formats
         .iter()
@@ -886,7 +920,7 @@ fn nothing(
             None => String::new(),
         }
     );
-    let rejects = progress.rejects.len();
+    let rejects = record.rejects.len();
     if rejects > 0 {
         found.push_str(&format!(
             ", and {rejects} rejected inputs (listed above); every input was rejected"
@@ -899,8 +933,8 @@ fn nothing(
     IngestError::Nothing {
         looked: looked.join("; "),
         found,
-        rejects: progress.rejects.clone(),
-        warnings: progress.warnings.clone(),
+        rejects: record.rejects.clone(),
+        warnings: record.warnings.clone(),
     }
 }
 

@@ -29,28 +29,18 @@ use rayon::prelude::*;
 use crate::source::{FrameOrigin, Reject, Warning};
 use crate::video::decode::frame_crc32c;
 
-/// `--codec` values.
+/// `--codec` values (a `clap::ValueEnum` with the `clap` feature: `png`, `jpeg` or `jpg`, `raw`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum CodecChoice {
     /// Lossless PNG.
     Png,
     /// JPEG at `--jpeg-quality`.
+    #[cfg_attr(feature = "clap", value(alias = "jpg"))]
     Jpeg,
     /// Raw RGB8.
     Raw,
-}
-
-impl CodecChoice {
-    /// Parses `png`, `jpeg`/`jpg` or `raw`.
-    pub fn parse(s: &str) -> Option<CodecChoice> {
-        match s.to_ascii_lowercase().as_str() {
-            "png" => Some(CodecChoice::Png),
-            "jpeg" | "jpg" => Some(CodecChoice::Jpeg),
-            "raw" => Some(CodecChoice::Raw),
-            _ => None,
-        }
-    }
 }
 
 /// Frame options of an ingest run.

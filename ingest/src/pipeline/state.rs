@@ -1,6 +1,10 @@
 //! The resume record (`progress.json`), `--shard-of` splitting, and the progress display.
 //!
-//! Why a progress record per shard: `--resume` must continue exactly where a killed run stopped and produce the
+//! Why [`ResumeRecord`] and not "progress": it is what an unfinished run leaves for `--resume` (a file on disk, not
+//! a display); the display is [`Reporter`]. The file keeps its name `progress.json` so that a folder left by an
+//! older version still resumes.
+//!
+//! Why a resume record per shard: `--resume` must continue exactly where a killed run stopped and produce the
 //! same bytes as an uninterrupted run. After each shard is renamed into place, the record is rewritten
 //! atomically with that shard's manifest entry and the input cursor after it (unit index, videos of that unit
 //! already written), plus the rejects and warnings so far. A resumed run checks the configuration digest,
@@ -34,9 +38,10 @@ pub struct ShardDone {
     pub warnings: usize,
 }
 
-/// The resume record.
+/// The resume record of an unfinished ingest run: what it has written so far, and with what, so `--resume`
+/// continues it to the bytes of an uninterrupted run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Progress {
+pub struct ResumeRecord {
     /// Digest of the resolved configuration; a resume with another configuration is refused.
     pub config_digest: String,
     /// Digest of the unit keys of this part; a resume over changed inputs is refused.
@@ -49,9 +54,9 @@ pub struct Progress {
     pub warnings: Vec<Warning>,
 }
 
-impl Progress {
+impl ResumeRecord {
     /// Reads the record, `None` when there is none.
-    pub fn read(dir: &Path) -> Result<Option<Progress>, String> {
+    pub fn read(dir: &Path) -> Result<Option<ResumeRecord>, String> {
         let path = dir.join(PROGRESS_FILE);
         match std::fs::read_to_string(&path) {
             Ok(text) => serde_json::from_str(&text)

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 
 use avdc_datasets::shard::{ShardWriter, VideoMeta};
 
-use super::state::{self, Progress, ShardDone};
+use super::state::{self, ResumeRecord, ShardDone};
 use super::work::UnitResult;
 use super::{IngestConfig, IngestError, Processed};
 use crate::source::Reject;
@@ -39,12 +39,16 @@ pub(super) struct Sink<'a> {
     pub(super) start_unit: usize,
     pub(super) skip_videos: usize,
     pub(super) writer: &'a mut ShardWriter,
-    pub(super) progress: &'a mut Progress,
+    pub(super) resume: &'a mut ResumeRecord,
     pub(super) metas: &'a mut Vec<VideoMeta>,
     pub(super) seen: &'a mut HashMap<String, usize>,
     pub(super) reporter: &'a mut state::Reporter,
-    /// Shards this run completed (for `stop_after_shards`).
+    /// Shards this run completed, and the count to stop at: the `fault-injection` test hook
+    /// (`IngestConfig::stop_after_shards`).
+    #[cfg(feature = "fault-injection")]
     pub(super) new_shards: usize,
+    #[cfg(feature = "fault-injection")]
+    pub(super) stop_after: Option<usize>,
     pub(super) frames_total: u64,
 }
 
@@ -52,7 +56,7 @@ impl Sink<'_> {
     /// Writes unit `idx`'s result; units must come in order, starting at `start_unit`.
     pub(super) fn write_unit(&mut self, idx: usize, res: UnitResult) -> Result<(), IngestError> {
         let cfg = self.cfg;
-        let progress = &mut *self.progress;
+        let resume = &mut *self.resume;
         let skip = if idx == self.start_unit {
             self.skip_videos
         } else {
@@ -60,10 +64,10 @@ impl Sink<'_> {
         };
         // A shard that ends before this unit's first video must not count this unit's rejects and warnings:
         // a resume from (idx, 0) records them again.
-        let (rejects_before, warnings_before) = (progress.rejects.len(), progress.warnings.len());
+        let (rejects_before, warnings_before) = (resume.rejects.len(), resume.warnings.len());
         if skip == 0 {
-            progress.rejects.extend(res.rejects.iter().cloned());
-            progress.warnings.extend(res.warnings.iter().cloned());
+            resume.rejects.extend(res.rejects.iter().cloned());
+            resume.warnings.extend(res.warnings.iter().cloned());
         }
         if cfg.strict
             && let Some(r) = res.rejects.first()
@@ -83,7 +87,7 @@ impl Sink<'_> {
                 if cfg.strict {
                     return Err(IngestError::Strict(r));
                 }
-                progress.rejects.push(r);
+                resume.rejects.push(r);
                 continue;
             }
             let before = self.writer.next_global_index();
@@ -106,19 +110,22 @@ impl Sink<'_> {
                 let (rejects, warnings) = if (next_unit, next_video) == (idx, 0) {
                     (rejects_before, warnings_before)
                 } else {
-                    (progress.rejects.len(), progress.warnings.len())
+                    (resume.rejects.len(), resume.warnings.len())
                 };
-                progress.shards.push(ShardDone {
+                resume.shards.push(ShardDone {
                     entry,
                     next_unit,
                     next_video,
                     rejects,
                     warnings,
                 });
-                progress.write(&cfg.out)?;
-                self.new_shards += 1;
-                if cfg.stop_after_shards.is_some_and(|n| self.new_shards >= n) {
-                    return Err(IngestError::Stopped(self.new_shards));
+                resume.write(&cfg.out)?;
+                #[cfg(feature = "fault-injection")]
+                {
+                    self.new_shards += 1;
+                    if self.stop_after.is_some_and(|n| self.new_shards >= n) {
+                        return Err(IngestError::Stopped(self.new_shards));
+                    }
                 }
             }
         }
@@ -126,7 +133,7 @@ impl Sink<'_> {
             (idx + 1) as u64,
             self.metas.len() as u64,
             self.frames_total,
-            progress.rejects.len(),
+            resume.rejects.len(),
         );
         Ok(())
     }

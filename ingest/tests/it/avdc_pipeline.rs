@@ -4,7 +4,9 @@ use std::path::Path;
 
 use avdc_datasets::codec::{decode_rgb8, encode_jpeg, encode_png};
 use avdc_datasets::{Codec, Dataset, Frame, TextSource, VideoRecord};
-use avdc_ingest::avdc::{IthorReader, MetaworldReader, numbered_pngs};
+use avdc_ingest::avdc_layout::numbered_pngs;
+use avdc_ingest::ithor::IthorReader;
+use avdc_ingest::metaworld::MetaworldReader;
 use avdc_ingest::pipeline::{
     self, CodecChoice, FrameOptions, IngestConfig, IngestError, process_video,
 };
@@ -300,9 +302,12 @@ fn library_ingest_matches_the_source_and_refuses_bad_configs() {
     );
     bad.frames.resize = Some((0, 10));
     assert!(matches!(pipeline::ingest(&bad), Err(IngestError::Usage(_))));
-    bad.frames.resize = None;
-    bad.format = Some("nope".into());
-    assert!(matches!(pipeline::ingest(&bad), Err(IngestError::Usage(_))));
+    // An unknown --format cannot be constructed: `Format` is an enum whose parse names the value and the choices.
+    let e = "nope".parse::<avdc_ingest::registry::Format>().unwrap_err();
+    assert!(
+        e.to_string().contains("nope") && e.to_string().contains("metaworld"),
+        "{e}"
+    );
     let undetected = IngestConfig::new(vec![tmp.path().join("ds")], tmp.path().join("y"));
     assert!(matches!(
         pipeline::ingest(&undetected),

@@ -42,7 +42,7 @@ fn bridge_sample_ingests_raw_and_numpy() {
     // --format picks one reader where detection would take both.
     for (format, videos, frames) in [("bridge_raw", 45, 450), ("bridge_numpy", 45, 393)] {
         let mut cfg = IngestConfig::new(vec![sample()], tmp.path().join(format));
-        cfg.format = Some(format.into());
+        cfg.format = Some(format.parse().unwrap());
         let report = ingest(&cfg).unwrap();
         assert_eq!(report.formats[0].1, [format]);
         assert_eq!(

@@ -158,7 +158,7 @@ fn a_frame_folder_with_a_broken_png_is_rejected_through_the_pipeline() {
     write(&dir.path().join("in/wipe_table/000"), None);
     write(&dir.path().join("in/wipe_table/001"), Some(2));
     let mut cfg = IngestConfig::new(vec![dir.path().join("in")], dir.path().join("ds"));
-    cfg.format = Some("frames".into());
+    cfg.format = Some(avdc_ingest::registry::Format::Frames);
     cfg.jobs = 2;
     let report = ingest(&cfg).unwrap();
     let rejects = &report.manifest.rejects;

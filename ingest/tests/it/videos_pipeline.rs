@@ -25,7 +25,7 @@ fn human_videos_to_shards_to_lerobot_and_back() {
     )
     .unwrap();
     let mut cfg = IngestConfig::new(vec![vids.clone()], dir.path().join("ds"));
-    cfg.format = Some("videos".into());
+    cfg.format = Some(avdc_ingest::registry::Format::Videos);
     cfg.reader.captions = Some(caps);
     let report = ingest(&cfg).unwrap();
     assert!(!report.has_rejects(), "{:?}", report.manifest.rejects);
@@ -38,7 +38,7 @@ fn human_videos_to_shards_to_lerobot_and_back() {
     let lr = dir.path().join("lerobot");
     export_lerobot(&dir.path().join("ds"), &lr).unwrap();
     let mut cfg = IngestConfig::new(vec![lr], dir.path().join("ds2"));
-    cfg.format = Some("lerobot".into());
+    cfg.format = Some(avdc_ingest::registry::Format::Lerobot);
     let report = ingest(&cfg).unwrap();
     assert!(!report.has_rejects(), "{:?}", report.manifest.rejects);
     let ds2 = Dataset::open(&dir.path().join("ds2")).unwrap();

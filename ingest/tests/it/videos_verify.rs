@@ -67,7 +67,7 @@ fn truncated_and_damaged_videos_are_rejected_naming_the_file() {
     std::fs::remove_file(&streamable).unwrap();
 
     let mut cfg = IngestConfig::new(vec![dir.path().join("videos")], dir.path().join("ds"));
-    cfg.format = Some("videos".into());
+    cfg.format = Some(avdc_ingest::registry::Format::Videos);
     cfg.jobs = 2;
     let report = ingest(&cfg).unwrap();
     let m = &report.manifest;
@@ -113,7 +113,7 @@ fn stored_frames_are_our_encoder_output_and_identical_for_any_jobs() {
     for jobs in [1, 2] {
         let out = dir.path().join(format!("ds{jobs}"));
         let mut cfg = IngestConfig::new(vec![dir.path().join("videos")], out.clone());
-        cfg.format = Some("videos".into());
+        cfg.format = Some(avdc_ingest::registry::Format::Videos);
         cfg.jobs = jobs;
         let report = ingest(&cfg).unwrap();
         assert!(!report.has_rejects(), "{:?}", report.manifest.rejects);

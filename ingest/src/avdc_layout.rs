@@ -1,10 +1,9 @@
-//! Readers `metaworld` and `ithor`: AVDC's own frame-folder layouts.
+//! What the `metaworld` and `ithor` readers share: AVDC's frame-folder layouts, found the way AVDC's globs find
+//! them, and its numbered-PNG frame folders.
 //!
-//! - `metaworld`: `**/metaworld_dataset/<task>/<camera>/<seq>/<n>.png`, as AVDC's `SequentialDatasetv2` globs it;
-//!   text = task folder with `-` → ` `, camera = camera folder, actions from `action.pkl` beside the frames (list 0
-//!   of the pickled list of episodes, which is this video's in AVDC's sample and the only one in the generated sets).
-//! - `ithor`: `**/thor_dataset/<Object>/<seq>/frames/<n>.png` (`SequentialNavDataset`); text = object folder
-//!   verbatim, one view (camera `default`).
+//! Why a module of its own: the two readers (`metaworld.rs`, `ithor.rs`) differ only in the folder levels and in
+//! what the folder names mean; the walk (hidden entries skipped as `glob` skips them, links that lead outside the
+//! input or cannot be read refused by name) and the frame folder are AVDC's, and must behave the same for both.
 //!
 //! Why frames are sorted by `int(stem)`: AVDC names frames `%02d.png`, so `100.png` sorts before `11.png` by name;
 //! AVDC sorts numerically, and so do we. Files that are not `.png` are skipped (`action.pkl` sits among the
@@ -14,29 +13,13 @@
 
 use std::path::{Path, PathBuf};
 
-use avdc_datasets::{Frame, TextSource, VideoRecord};
+use avdc_datasets::Frame;
 
-use crate::input_files::{
-    InputFileError, check_input_file, link_outside, read_input_file, sequence_gap,
-};
-use crate::source::{Loaded, Reject, SourceReader, Unit, Warning};
+use crate::input_files::{InputFileError, link_outside, read_input_file, sequence_gap};
+use crate::source::{Loaded, Reject, Unit, Warning, relative_key};
 
 /// Deepest folder nesting searched below an input root (guards against symlink loops).
 const MAX_DEPTH: usize = 32;
-
-/// `path` relative to `root`, with `/` separators (the path itself when it is not below `root`).
-pub fn relative_key(path: &Path, root: &Path) -> String {
-    let rel = path.strip_prefix(root).unwrap_or(path);
-    let parts: Vec<String> = rel
-        .components()
-        .map(|c| c.as_os_str().to_string_lossy().into_owned())
-        .collect();
-    if parts.is_empty() {
-        ".".to_string()
-    } else {
-        parts.join("/")
-    }
-}
 
 /// A sub-folder entry that is not followed, and the reject that says why.
 type Refused = (PathBuf, String);
@@ -117,12 +100,12 @@ pub fn find_named_dirs(root: &Path, name: &str) -> (Vec<PathBuf>, Vec<Reject>) {
 }
 
 /// Whether a folder named `name` exists at or below `root`.
-fn has_named_dir(root: &Path, name: &str) -> bool {
+pub(crate) fn has_named_dir(root: &Path, name: &str) -> bool {
     root.is_dir() && !find_named_dirs(root, name).0.is_empty()
 }
 
 /// Collects the folders exactly `levels` below `base` (e.g. task/camera/seq = 3), reporting unreadable ones.
-fn dirs_at_depth(
+pub(crate) fn dirs_at_depth(
     base: &Path,
     levels: usize,
     root: &Path,
@@ -190,7 +173,7 @@ pub fn numbered_pngs(
 }
 
 /// Reads a numbered-PNG frame folder into frames and their file names; rejects an unreadable or empty folder.
-fn read_frames(unit: &Unit, loaded: &mut Loaded) -> Option<(Vec<Frame>, Vec<String>)> {
+pub(crate) fn read_frames(unit: &Unit, loaded: &mut Loaded) -> Option<(Vec<Frame>, Vec<String>)> {
     let files = match numbered_pngs(&unit.path, &unit.key, &mut loaded.warnings) {
         Ok(f) => f,
         Err(e) => {
@@ -239,176 +222,8 @@ fn read_frames(unit: &Unit, loaded: &mut Loaded) -> Option<(Vec<Frame>, Vec<Stri
     Some((frames, names))
 }
 
-fn name_of(p: &Path) -> String {
+pub(crate) fn name_of(p: &Path) -> String {
     p.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default()
-}
-
-/// The `metaworld` reader.
-#[derive(Debug, Clone, Default)]
-pub struct MetaworldReader;
-
-impl SourceReader for MetaworldReader {
-    fn name(&self) -> &'static str {
-        "metaworld"
-    }
-
-    fn detect(&self, root: &Path) -> bool {
-        has_named_dir(root, "metaworld_dataset")
-    }
-
-    fn discover(&self, root: &Path) -> (Vec<Unit>, Vec<Reject>) {
-        let (bases, mut rejects) = find_named_dirs(root, "metaworld_dataset");
-        let mut units = Vec::new();
-        for base in bases {
-            for seq in dirs_at_depth(&base, 3, root, &mut rejects) {
-                units.push(Unit {
-                    key: relative_key(&seq, root),
-                    path: seq,
-                    root: root.to_path_buf(),
-                });
-            }
-        }
-        units.sort();
-        (units, rejects)
-    }
-
-    fn load(&self, unit: &Unit) -> Loaded {
-        let mut loaded = Loaded::default();
-        let Some((frames, names)) = read_frames(unit, &mut loaded) else {
-            return loaded;
-        };
-        let camera_dir = unit.path.parent();
-        let task_dir = camera_dir.and_then(Path::parent);
-        let (Some(camera_dir), Some(task_dir)) = (camera_dir, task_dir) else {
-            loaded.rejects.push(Reject {
-                path: unit.key.clone(),
-                reason: "not below <task>/<camera>/".into(),
-            });
-            return loaded;
-        };
-        let task_folder = name_of(task_dir);
-        let seq = name_of(&unit.path);
-        let pkl = unit.path.join("action.pkl");
-        // Checked before the pickle reader opens it: a FIFO would block it, a link may lead outside the input.
-        let pkl_there = std::fs::symlink_metadata(&pkl).is_ok();
-        if pkl_there && let Err(e) = check_input_file(&pkl, &unit.root) {
-            loaded.rejects.push(Reject {
-                path: format!("{}/action.pkl", unit.key),
-                reason: e.to_string(),
-            });
-            return loaded;
-        }
-        let actions = if pkl_there {
-            match avdc_pickle::load_action_lists(&pkl) {
-                Ok(lists) => match lists.into_iter().next() {
-                    Some(first) => Some(first),
-                    None => {
-                        loaded.warnings.push(Warning {
-                            path: format!("{}/action.pkl", unit.key),
-                            message: "holds no action list; the video has no actions".into(),
-                        });
-                        None
-                    }
-                },
-                Err(e) => {
-                    loaded.rejects.push(Reject {
-                        path: format!("{}/action.pkl", unit.key),
-                        reason: e.to_string(),
-                    });
-                    return loaded;
-                }
-            }
-        } else {
-            None
-        };
-        let episode = relative_key(&task_dir.join(&seq), &unit.root);
-        loaded.videos.push(VideoRecord {
-            video_id: unit.key.clone(),
-            episode_id: episode,
-            source: "metaworld".into(),
-            source_path: unit.key.clone(),
-            task: task_folder.replace('-', " "),
-            text_source: TextSource::FolderName,
-            camera: name_of(camera_dir),
-            fps: None,
-            frames,
-            actions,
-            states: None,
-            extra: Some(serde_json::json!({ "frame_files": names })),
-        });
-        loaded
-    }
-}
-
-/// The `ithor` reader.
-#[derive(Debug, Clone, Default)]
-pub struct IthorReader;
-
-impl SourceReader for IthorReader {
-    fn name(&self) -> &'static str {
-        "ithor"
-    }
-
-    fn detect(&self, root: &Path) -> bool {
-        has_named_dir(root, "thor_dataset")
-    }
-
-    fn discover(&self, root: &Path) -> (Vec<Unit>, Vec<Reject>) {
-        let (bases, mut rejects) = find_named_dirs(root, "thor_dataset");
-        let mut units = Vec::new();
-        for base in bases {
-            for seq in dirs_at_depth(&base, 2, root, &mut rejects) {
-                let frames = seq.join("frames");
-                if frames.is_dir() {
-                    units.push(Unit {
-                        key: relative_key(&frames, root),
-                        path: frames,
-                        root: root.to_path_buf(),
-                    });
-                } else {
-                    rejects.push(Reject {
-                        path: relative_key(&seq, root),
-                        reason: "empty trajectory: no frames/ folder".into(),
-                    });
-                }
-            }
-        }
-        units.sort();
-        (units, rejects)
-    }
-
-    fn load(&self, unit: &Unit) -> Loaded {
-        let mut loaded = Loaded::default();
-        let Some((frames, names)) = read_frames(unit, &mut loaded) else {
-            return loaded;
-        };
-        let seq_dir = unit.path.parent();
-        let Some(object_dir) = seq_dir.and_then(Path::parent) else {
-            loaded.rejects.push(Reject {
-                path: unit.key.clone(),
-                reason: "not below <Object>/<seq>/".into(),
-            });
-            return loaded;
-        };
-        let id = seq_dir
-            .map(|s| relative_key(s, &unit.root))
-            .unwrap_or_else(|| unit.key.clone());
-        loaded.videos.push(VideoRecord {
-            video_id: id.clone(),
-            episode_id: id,
-            source: "ithor".into(),
-            source_path: unit.key.clone(),
-            task: name_of(object_dir),
-            text_source: TextSource::FolderName,
-            camera: "default".into(),
-            fps: None,
-            frames,
-            actions: None,
-            states: None,
-            extra: Some(serde_json::json!({ "frame_files": names })),
-        });
-        loaded
-    }
 }
