@@ -9,17 +9,16 @@
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use anyhow::anyhow;
 use avdc_train::trainer::ablate::EvalPoint;
+use avdc_train::trainer::config::SamplingSteps;
 use avdc_train::trainer::eval::metrics::{definitions_help, fmt_value};
 use avdc_train::trainer::eval::report::evaluate_into;
 use avdc_train::trainer::eval::sweep::{Selection, SweepOptions, sweep};
 use avdc_train::trainer::eval::{EvalOptions, EvalReport};
 use avdc_train::trainer::load::WeightsChoice;
-use avdc_train::trainer::parse_device;
 
+use crate::cli::{DeviceFlag, HELP, SetFlags, guidance_arg, positive_arg};
 use crate::exit;
-use crate::train_cmd::{DeviceArg, HELP, guidance_arg, positive_arg, report, weights_arg};
 
 fn long_help() -> String {
     format!(
@@ -63,14 +62,15 @@ pub struct EvalArgs {
     /// Clips to draw (with --seed) when no eval set is given or found in --out.
     #[arg(long, default_value_t = 32, value_parser = positive_arg)]
     pub samples: usize,
-    /// `ddim:K` (K steps) or `ddpm` (all 100). Default: the run's sample.steps, else diffusion.sampling_timesteps.
-    #[arg(long)]
-    pub sampling: Option<String>,
+    /// Sampling steps: ddpm (all of the run's diffusion.timesteps) or a number of DDIM steps. Default: the
+    /// run's sample.steps.
+    #[arg(long, alias = "sampling")]
+    pub steps: Option<SamplingSteps>,
     /// Classifier-free guidance weight (a finite float). Default: the run's sample.guidance.
     #[arg(long, value_parser = guidance_arg)]
     pub guidance: Option<f64>,
-    /// `ema` (default, what the original samples with) or `online`.
-    #[arg(long, default_value = "ema", value_parser = weights_arg)]
+    /// Which weights: the EMA ones (what the original samples with) or the online ones.
+    #[arg(long, value_enum, default_value_t = WeightsChoice::Ema)]
     pub weights: WeightsChoice,
     /// Seed of the noise (batch i: seed + i), and of the clip draw when the set is drawn.
     #[arg(long, default_value_t = 0)]
@@ -88,19 +88,13 @@ pub struct EvalArgs {
     /// Also print the report JSON on stdout (one checkpoint).
     #[arg(long, conflicts_with = "checkpoints")]
     pub json: bool,
+    /// Overrides of the run's saved config: where its data and text-encoder files are now (a run folder
+    /// that moved), `sample.*`.
+    #[command(flatten)]
+    pub set: SetFlags,
     /// Device.
     #[command(flatten)]
-    pub device: DeviceArg,
-}
-
-fn parse_sampling(s: &str) -> anyhow::Result<usize> {
-    if s == "ddpm" {
-        return Ok(100);
-    }
-    s.strip_prefix("ddim:")
-        .and_then(|k| k.parse().ok())
-        .filter(|&k: &usize| k >= 1)
-        .ok_or_else(|| anyhow!("--sampling must be ddim:K (K >= 1) or ddpm, not {s:?}"))
+    pub device: DeviceFlag,
 }
 
 fn weights_name(w: WeightsChoice) -> &'static str {
@@ -147,87 +141,81 @@ fn print_report(r: &EvalReport) {
 
 /// `avdc-eval`.
 pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
-    let a: EvalArgs = match exit::parse(args) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    report(
-        "avdc-eval",
-        (|| {
-            let checkpoint = a
-                .run
-                .clone()
-                .or_else(|| a.checkpoint.clone())
-                .ok_or_else(|| anyhow!("give --run DIR or --checkpoint DIR"))?;
-            let steps = a.sampling.as_deref().map(parse_sampling).transpose()?;
-            let out = a.out.clone().unwrap_or_else(|| {
-                avdc_train::trainer::data::run_folder_of(&checkpoint).join("eval")
-            });
-            let opts = EvalOptions {
-                checkpoint,
-                data: a.data.clone(),
-                samples: a.samples,
-                steps,
-                guidance: a.guidance,
-                weights: a.weights,
-                seed: a.seed,
-                batch: a.batch,
-                device: parse_device(&a.device.device)?,
-                eval_set: a.eval_set.clone(),
+    exit::main("avdc-eval", args, |a: EvalArgs| {
+        let checkpoint = a
+            .run
+            .clone()
+            .or_else(|| a.checkpoint.clone())
+            .ok_or_else(|| exit::Usage("give --run DIR or --checkpoint DIR".into()))?;
+        let out = a
+            .out
+            .clone()
+            .unwrap_or_else(|| avdc_train::trainer::data::run_folder_of(&checkpoint).join("eval"));
+        let opts = EvalOptions {
+            checkpoint,
+            data: a.data.clone(),
+            samples: a.samples,
+            steps: a.steps,
+            sets: a.set.sets.clone(),
+            guidance: a.guidance,
+            weights: a.weights,
+            seed: a.seed,
+            batch: a.batch,
+            device: a.device.device()?,
+            eval_set: a.eval_set.clone(),
+        };
+        if let Some(select) = &a.checkpoints {
+            let s = sweep(&SweepOptions {
+                eval: opts,
+                out: out.clone(),
+                select: select.clone(),
+            })?;
+            let list = |v: &[u64]| {
+                if v.is_empty() {
+                    "none".to_string()
+                } else {
+                    v.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
+                }
             };
-            if let Some(select) = &a.checkpoints {
-                let s = sweep(&SweepOptions {
-                    eval: opts,
-                    out: out.clone(),
-                    select: select.clone(),
-                })?;
-                let list = |v: &[u64]| {
-                    if v.is_empty() {
-                        "none".to_string()
-                    } else {
-                        v.iter().map(u64::to_string).collect::<Vec<_>>().join(", ")
-                    }
-                };
-                println!(
-                    "evaluated steps: {}; already in the CSV: {}",
-                    list(&s.evaluated),
-                    list(&s.skipped)
-                );
-                for (step, why) in &s.failed {
-                    println!("not evaluated (tried again next time): step {step}: {why}");
-                }
-                println!("wrote {}", s.csv.display());
-                for p in &s.plots {
-                    println!("wrote {}", p.display());
-                }
-                return Ok(exit::OK);
+            println!(
+                "evaluated steps: {}; already in the CSV: {}",
+                list(&s.evaluated),
+                list(&s.skipped)
+            );
+            for (step, why) in &s.failed {
+                println!("not evaluated (tried again next time): step {step}: {why}");
             }
-            let (r, files) = evaluate_into(&opts, &out)?;
-            if a.json {
-                print!("{}", avdc_train::trainer::eval::report::to_json(&r));
-                eprintln!(
-                    "avdc-eval: wrote {} and {}{}",
-                    files.json.display(),
-                    files.markdown.display(),
-                    if files.drew_set {
-                        format!(" (clips: {})", files.eval_set.display())
-                    } else {
-                        String::new()
-                    }
-                );
-            } else {
-                print_report(&r);
-                println!("wrote {}", files.json.display());
-                println!("wrote {}", files.markdown.display());
-                println!(
-                    "clips: {}{}",
-                    files.eval_set.display(),
-                    if files.drew_set { " (drawn now)" } else { "" }
-                );
+            println!("wrote {}", s.csv.display());
+            for p in &s.plots {
+                println!("wrote {}", p.display());
             }
-            Ok(exit::OK)
-        })(),
-    )
+            return Ok(exit::OK);
+        }
+        let (r, files) = evaluate_into(&opts, &out)?;
+        if a.json {
+            print!("{}", avdc_train::trainer::eval::report::to_json(&r));
+            eprintln!(
+                "avdc-eval: wrote {} and {}{}",
+                files.json.display(),
+                files.markdown.display(),
+                if files.drew_set {
+                    format!(" (clips: {})", files.eval_set.display())
+                } else {
+                    String::new()
+                }
+            );
+        } else {
+            print_report(&r);
+            println!("wrote {}", files.json.display());
+            println!("wrote {}", files.markdown.display());
+            println!(
+                "clips: {}{}",
+                files.eval_set.display(),
+                if files.drew_set { " (drawn now)" } else { "" }
+            );
+        }
+        Ok(exit::OK)
+    })
 }
 
 /// `avdc-ablate`'s results table: one row per evaluation of an arm (PSNR and SSIM: means over the predicted

@@ -36,3 +36,73 @@ pub fn parse<P: clap::Parser>(
         code
     })
 }
+
+/// A command-line value that is wrong in a way clap cannot see (exit code 2); the message names the flag.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Usage(pub String);
+
+/// An output folder held by another process (exit code 3).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}: locked by another run")]
+pub struct Locked(pub String);
+
+/// The exit code of a failed command: the first error in the chain that says more than "error" decides (a
+/// lock held by another process 3, a bad command-line value 2, everything rejected 4), else 1. The one map from
+/// errors to exit codes; every tool's `main` goes through [`main`].
+pub fn exit_code(err: &anyhow::Error) -> i32 {
+    use avdc_checkpoints::LockError;
+    use avdc_ingest::pipeline::IngestError;
+    use avdc_train::trainer::{DeviceError, TrainError};
+    for cause in err.chain() {
+        if let Some(e) = cause.downcast_ref::<TrainError>() {
+            return e.exit_code();
+        }
+        if let Some(avdc_finetune::FinetuneError::Train(e)) = cause.downcast_ref() {
+            return e.exit_code();
+        }
+        if let Some(e) = cause.downcast_ref::<LockError>() {
+            return match e {
+                LockError::NotOwned { .. } => USAGE,
+                _ => LOCKED,
+            };
+        }
+        if let Some(e) = cause.downcast_ref::<IngestError>() {
+            return match e {
+                IngestError::Usage(_) | IngestError::Undetected(_) => USAGE,
+                IngestError::Locked(_) => LOCKED,
+                // Every input rejected: the rejects are the news (4); nothing found at all is an error (1).
+                IngestError::Nothing { rejects, .. } if !rejects.is_empty() => REJECTS,
+                _ => ERROR,
+            };
+        }
+        if cause.is::<Usage>() || cause.is::<DeviceError>() {
+            return USAGE;
+        }
+        if cause.is::<Locked>() {
+            return LOCKED;
+        }
+    }
+    ERROR
+}
+
+/// The `main` of every tool: parses `args` into `P` (`--help`/`--version` exit 0, bad usage 2), runs `run`,
+/// and on an error prints it with its causes and returns [`exit_code`]. `run` returns the code of a success
+/// (0, or 4 when it finished with rejects).
+pub fn main<P: clap::Parser>(
+    tool: &str,
+    args: impl IntoIterator<Item = std::ffi::OsString>,
+    run: impl FnOnce(P) -> anyhow::Result<i32>,
+) -> i32 {
+    let parsed = match parse::<P>(args) {
+        Ok(p) => p,
+        Err(code) => return code,
+    };
+    match run(parsed) {
+        Ok(code) => code,
+        Err(e) => {
+            print_error(tool, &e);
+            exit_code(&e)
+        }
+    }
+}

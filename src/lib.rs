@@ -5,11 +5,14 @@
 //! 4 finished but something was rejected (ingest) or found wrong (verify).
 #![deny(missing_docs)]
 
+pub mod ablate_cmd;
 pub mod bench;
+pub mod cli;
 pub mod data_cmd;
 pub mod demo;
 pub mod eval_cmd;
 pub mod exit;
+pub mod finetune_cmd;
 pub mod ingest_cmd;
 pub mod sample_cmd;
 pub mod train_cmd;

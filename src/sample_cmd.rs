@@ -4,12 +4,12 @@
 use std::ffi::OsString;
 use std::path::PathBuf;
 
+use avdc_train::trainer::config::SamplingSteps;
 use avdc_train::trainer::load::WeightsChoice;
-use avdc_train::trainer::parse_device;
 use avdc_train::trainer::sample::{SampleOptions, sample};
 
+use crate::cli::{DeviceFlag, HELP, SetFlags, guidance_arg, positive_arg};
 use crate::exit;
-use crate::train_cmd::{DeviceArg, HELP, guidance_arg, positive_arg, report, weights_arg};
 
 /// `avdc-sample` arguments.
 #[derive(Debug, clap::Parser)]
@@ -40,61 +40,59 @@ pub struct SampleArgs {
     /// --image), drawn as the top row.
     #[arg(long)]
     pub truth: Option<PathBuf>,
-    /// Sampling steps, 1 up to the run's diffusion.timesteps (DDIM below it, DDPM at it). Default: the run's
-    /// sample.steps, else diffusion.sampling_timesteps.
+    /// Sampling steps: ddpm (all of the run's diffusion.timesteps) or a number of DDIM steps, 1 up to it.
+    /// Default: the run's sample.steps.
     #[arg(long)]
-    pub steps: Option<usize>,
+    pub steps: Option<SamplingSteps>,
     /// Guidance weight (a finite float). Default: the run's sample.guidance.
     #[arg(long, value_parser = guidance_arg)]
     pub guidance: Option<f64>,
-    /// `ema` (default) or `online`.
-    #[arg(long, default_value = "ema", value_parser = weights_arg)]
+    /// Which weights: the EMA ones (what the original samples with) or the online ones.
+    #[arg(long, value_enum, default_value_t = WeightsChoice::Ema)]
     pub weights: WeightsChoice,
     /// Noise seed of the first draw.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Overrides of the run's saved config: where its data and text-encoder files are now (a run folder
+    /// that moved), `sample.*`.
+    #[command(flatten)]
+    pub set: SetFlags,
     /// Device.
     #[command(flatten)]
-    pub device: DeviceArg,
+    pub device: DeviceFlag,
 }
 
 /// `avdc-sample`.
 pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
-    let a: SampleArgs = match exit::parse(args) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    report(
-        "avdc-sample",
-        (|| {
-            let f = sample(&SampleOptions {
-                checkpoint: a.run.clone(),
-                image: a.image.clone(),
-                text: a.text.clone(),
-                out: a.out.clone(),
-                n: a.n,
-                truth: a.truth.clone(),
-                steps: a.steps,
-                guidance: a.guidance,
-                weights: a.weights,
-                seed: a.seed,
-                device: parse_device(&a.device.device)?,
-            })?;
-            println!(
-                "wrote {}, {} and {} ({} draws of {} generated frames, seeds {}; text encoder: {})",
-                f.png.display(),
-                f.gif.display(),
-                f.record.display(),
-                f.seeds.len(),
-                f.frames,
-                f.seeds
-                    .iter()
-                    .map(u64::to_string)
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                f.text_encoder
-            );
-            Ok(exit::OK)
-        })(),
-    )
+    exit::main("avdc-sample", args, |a: SampleArgs| {
+        let f = sample(&SampleOptions {
+            checkpoint: a.run.clone(),
+            image: a.image.clone(),
+            text: a.text.clone(),
+            out: a.out.clone(),
+            n: a.n,
+            truth: a.truth.clone(),
+            steps: a.steps,
+            sets: a.set.sets.clone(),
+            guidance: a.guidance,
+            weights: a.weights,
+            seed: a.seed,
+            device: a.device.device()?,
+        })?;
+        println!(
+            "wrote {}, {} and {} ({} draws of {} generated frames, seeds {}; text encoder: {})",
+            f.png.display(),
+            f.gif.display(),
+            f.record.display(),
+            f.seeds.len(),
+            f.frames,
+            f.seeds
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(", "),
+            f.text_encoder
+        );
+        Ok(exit::OK)
+    })
 }

@@ -17,7 +17,6 @@
 #![deny(missing_docs)]
 
 pub mod atomic;
-pub mod config;
 pub mod lock;
 pub mod store;
 pub mod tensors;

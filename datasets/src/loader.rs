@@ -178,31 +178,12 @@ pub struct LoaderConfig {
     /// When every sample is deterministic (no random start, no random crop: Bridge's uniform sampler with a plain
     /// resize), keep up to this many bytes of preprocessed RGB8 clips in memory, so a clip is read and resized
     /// once and later epochs only convert it to `f32` — what AVDC's Bridge loader does by holding its frames in
-    /// RAM, but bounded. Filled until full, never evicted; output identical with or without. Default 0 (off);
-    /// [`LoaderConfig::bridge`] sets 1 GiB.
+    /// RAM, but bounded. Filled until full, never evicted; output identical with or without. Default 0 (off).
     #[serde(default)]
     pub cache_bytes: u64,
 }
 
 impl LoaderConfig {
-    /// The AVDC Meta-World setup: adaptive T = 8, 160 centre + random 128 crop, batch size `batch_size`.
-    pub fn metaworld(batch_size: usize) -> LoaderConfig {
-        LoaderConfig::new(Sampler::metaworld(), Preprocess::metaworld(), batch_size)
-    }
-
-    /// The AVDC iTHOR setup: consecutive T = 8, 64×64.
-    pub fn ithor(batch_size: usize) -> LoaderConfig {
-        LoaderConfig::new(Sampler::ithor(), Preprocess::ithor(), batch_size)
-    }
-
-    /// The AVDC Bridge setup: uniform T = 7, resized to 64×48 (W×H).
-    pub fn bridge(batch_size: usize) -> LoaderConfig {
-        LoaderConfig {
-            cache_bytes: 1 << 30,
-            ..LoaderConfig::new(Sampler::bridge(), Preprocess::bridge(), batch_size)
-        }
-    }
-
     /// A config with the defaults of every optional key.
     pub fn new(sampler: Sampler, preprocess: Preprocess, batch_size: usize) -> LoaderConfig {
         LoaderConfig {

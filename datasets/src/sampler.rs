@@ -75,22 +75,41 @@ pub enum Sampler {
     },
 }
 
+/// A sampler without its clip length: what a run config names (`data.sampler = { kind = "adaptive" }`), since
+/// the clip length `T` is the model's `sample_per_seq` and is stated once, there. [`SamplerKind::with_frames`]
+/// makes the [`Sampler`] the loader runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum SamplerKind {
+    /// [`Sampler::Adaptive`]. (The variants without fields are empty structs, not units, so that
+    /// `deny_unknown_fields` refuses a stray key such as `frames` instead of ignoring it.)
+    Adaptive {},
+    /// [`Sampler::Consecutive`].
+    Consecutive {},
+    /// [`Sampler::Uniform`].
+    Uniform {},
+    /// [`Sampler::Frameskip`].
+    Frameskip {
+        /// Step `k` between consecutive indices (≥ 1).
+        skip: usize,
+    },
+}
+
+impl SamplerKind {
+    /// The sampler drawing clips of `frames` frames (checked: `frames ≥ 2`, `skip ≥ 1`).
+    pub fn with_frames(self, frames: usize) -> Result<Sampler, SamplerError> {
+        let sampler = match self {
+            SamplerKind::Adaptive {} => Sampler::Adaptive { frames },
+            SamplerKind::Consecutive {} => Sampler::Consecutive { frames },
+            SamplerKind::Uniform {} => Sampler::Uniform { frames },
+            SamplerKind::Frameskip { skip } => Sampler::Frameskip { frames, skip },
+        };
+        sampler.validate()?;
+        Ok(sampler)
+    }
+}
+
 impl Sampler {
-    /// The Meta-World preset: adaptive, T = 8.
-    pub fn metaworld() -> Sampler {
-        Sampler::Adaptive { frames: 8 }
-    }
-
-    /// The iTHOR preset: consecutive, T = 8.
-    pub fn ithor() -> Sampler {
-        Sampler::Consecutive { frames: 8 }
-    }
-
-    /// The Bridge preset: uniform, T = 7.
-    pub fn bridge() -> Sampler {
-        Sampler::Uniform { frames: 7 }
-    }
-
     /// Builds a sampler from its command-line name: `adaptive`, `consecutive`, `uniform`, or `frameskip:K`
     /// (also `frameskip=K`), with `frames` = T.
     pub fn from_name(name: &str, frames: usize) -> Result<Sampler, SamplerError> {

@@ -139,45 +139,6 @@ pub enum CropChoice {
 }
 
 impl Preprocess {
-    /// AVDC's Meta-World training stack (`randomcrop=True`, the "DA" variant): from 320×240, the input resize
-    /// to 320×240 (a no-op on the stored renders), CenterCrop 160, a random 128 crop, Resize 128 (a no-op). Net:
-    /// a native-resolution 128×128 window with top-left corner `x ∈ [80, 112]`, `y ∈ [40, 72]`; its centred
-    /// window (`x = 96`, `y = 56`) is the inference crop `Resize((240, 320))` + `CenterCrop(128)`.
-    pub fn metaworld() -> Preprocess {
-        Preprocess {
-            input_size: Some(Size::new(320, 240)),
-            center_crop: Some(Size::new(160, 160)),
-            random_crop: Some(Size::new(128, 128)),
-            resize: Some(Size::new(128, 128)),
-        }
-    }
-
-    /// AVDC's non-augmented Meta-World stack (`randomcrop=False`): CenterCrop 128 of the 320×240 frame.
-    pub fn metaworld_center() -> Preprocess {
-        Preprocess {
-            input_size: Some(Size::new(320, 240)),
-            center_crop: Some(Size::new(128, 128)),
-            random_crop: None,
-            resize: Some(Size::new(128, 128)),
-        }
-    }
-
-    /// AVDC's iTHOR stack: Resize (64, 64) (a no-op for the 64×64 renders).
-    pub fn ithor() -> Preprocess {
-        Preprocess {
-            resize: Some(Size::new(64, 64)),
-            ..Preprocess::default()
-        }
-    }
-
-    /// AVDC's Bridge stack: Resize((48, 64)), i.e. 64 wide, 48 high (PIL bilinear with antialiasing).
-    pub fn bridge() -> Preprocess {
-        Preprocess {
-            resize: Some(Size::new(64, 48)),
-            ..Preprocess::default()
-        }
-    }
-
     /// Whether training draws a crop offset (a `random_crop` is configured).
     pub fn is_random(&self) -> bool {
         self.random_crop.is_some()

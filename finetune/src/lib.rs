@@ -11,7 +11,9 @@ use std::path::PathBuf;
 
 use avdc_train::trainer::config::Provenance;
 use avdc_train::trainer::load::{WeightsChoice, open_checkpoint};
-use avdc_train::trainer::{ConfigSource, RunConfig, TrainError, TrainOptions, TrainOutcome, train};
+use avdc_train::trainer::{
+    RunConfig, RunConfigError, TrainError, TrainOptions, TrainOutcome, train,
+};
 use sha2::{Digest, Sha256};
 
 /// How to fine-tune.
@@ -21,17 +23,15 @@ pub struct FinetuneOptions {
     pub from: PathBuf,
     /// Which source weights start the new run.
     pub weights: WeightsChoice,
-    /// The fine-tuning dataset.
-    pub data: PathBuf,
-    /// Preset of the new run (default: the source run's own config).
-    pub config: Option<PathBuf>,
-    /// Training options of the new run (`run`, `sets`, `resume`, budget, device, ...). Its `config` and
-    /// `init_weights` are filled in here.
-    pub train: TrainOptions,
-    /// `train.steps` of the new run.
-    pub steps: Option<u64>,
-    /// Learning rate of the new run.
+    /// The config of the new run when it is new (a preset, or the source's own config, with the command
+    /// line's overrides applied); its model section must equal the source's. `None`: the source's config.
+    pub config: Option<RunConfig>,
+    /// Learning rate of the new run (`train.optimizer.lr`; a resume refuses a change, like any optimisation
+    /// setting).
     pub lr: Option<f64>,
+    /// Training options of the new run: `run`, `data` (the fine-tuning dataset), `steps`, `resume_sets`,
+    /// budget, device, ... Its `config`, `init_weights` and `resume` are filled in here.
+    pub train: TrainOptions,
 }
 
 /// Why fine-tuning could not start.
@@ -50,63 +50,43 @@ pub enum FinetuneError {
         /// The source.
         source_dir: PathBuf,
     },
-    /// The preset does not load.
+    /// The preset does not load, or a resume would change a setting.
     #[error(transparent)]
-    Config(#[from] avdc_train::trainer::RunConfigError),
+    Config(#[from] RunConfigError),
 }
 
 /// Starts (or resumes) the fine-tuning run.
 pub fn finetune(opts: FinetuneOptions) -> Result<TrainOutcome, FinetuneError> {
-    let src = open_checkpoint(&opts.from, opts.weights, &burn::tensor::Device::flex())?;
-    let mut cfg: RunConfig = match &opts.config {
-        Some(p) => RunConfig::load(p, &[])?,
-        None => src.config.clone(),
-    };
-    // The `--set` overrides are applied here too (train() applies them again, idempotently), so that a
-    // model change made with `--set model.X=...` is refused naming the key before the run folder is created,
-    // instead of failing later on a tensor shape with a half-made run left behind.
-    let cfg_checked = cfg.with_overrides(&opts.train.sets)?;
-    if cfg_checked.model != src.config.model {
-        let key = changed_key(&src.config.model, &cfg_checked.model);
-        return Err(FinetuneError::ModelMismatch {
-            key,
-            source_dir: src.checkpoint.clone(),
-        });
-    }
+    let src = open_checkpoint(&opts.from, opts.weights, &[], &burn::tensor::Device::flex())?;
+    let mut cfg = opts.config.unwrap_or_else(|| src.config.clone());
     if cfg.model != src.config.model {
-        let key = changed_key(&src.config.model, &cfg.model);
         return Err(FinetuneError::ModelMismatch {
-            key,
+            key: changed_key(&src.config.model, &cfg.model),
             source_dir: src.checkpoint.clone(),
         });
-    }
-    cfg.data.path = opts.data.clone();
-    if let Some(s) = opts.steps {
-        cfg.train.steps = s;
     }
     if let Some(lr) = opts.lr {
-        cfg.train.lr = lr;
+        cfg.train.optimizer.lr = lr;
+        let saved = opts.train.run.join("config.toml");
+        if saved.exists() {
+            let run = RunConfig::load_saved(&saved, &[])?;
+            if run.train.optimizer.lr != lr {
+                return Err(RunConfigError::ChangedOnResume {
+                    key: "train.optimizer.lr".into(),
+                    run: opts.train.run.clone(),
+                }
+                .into());
+            }
+        }
     }
     cfg.provenance = Some(Provenance {
         source: src.checkpoint.clone(),
         step: src.state.step,
-        weights: match opts.weights {
-            WeightsChoice::Ema => "ema".into(),
-            WeightsChoice::Online => "online".into(),
-        },
+        weights: opts.weights,
         weights_sha256: hex::encode(Sha256::digest(&src.weights_bytes)),
     });
     let mut t = opts.train;
-    // Also as overrides, so that they apply when the fine-tuning run already exists (its saved config is then
-    // the base; a changed learning rate is refused there like any shape- or optimisation-defining key).
-    t.sets.push(format!("data.path={}", opts.data.display()));
-    if let Some(s) = opts.steps {
-        t.sets.push(format!("train.steps={s}"));
-    }
-    if let Some(lr) = opts.lr {
-        t.sets.push(format!("train.lr={lr:e}"));
-    }
-    t.config = Some(ConfigSource::Resolved(Box::new(cfg)));
+    t.config = Some(cfg);
     t.init_weights = Some(src.weights_bytes);
     t.resume = true;
     Ok(train(&t)?)

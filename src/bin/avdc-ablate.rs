@@ -1,4 +1,4 @@
-//! `avdc-ablate`: see `avdc::train_cmd` (exit codes in `--help`).
+//! `avdc-ablate`: see `avdc::ablate_cmd` (exit codes in `--help`).
 fn main() {
-    std::process::exit(avdc::train_cmd::run_ablate(std::env::args_os()));
+    std::process::exit(avdc::ablate_cmd::run_ablate(std::env::args_os()));
 }

@@ -1,4 +1,4 @@
-//! `avdc-finetune`: see `avdc::train_cmd` (exit codes in `--help`).
+//! `avdc-finetune`: see `avdc::finetune_cmd` (exit codes in `--help`).
 fn main() {
-    std::process::exit(avdc::train_cmd::run_finetune(std::env::args_os()));
+    std::process::exit(avdc::finetune_cmd::run_finetune(std::env::args_os()));
 }

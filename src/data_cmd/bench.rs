@@ -34,13 +34,26 @@ type AnyResult<T> = anyhow::Result<T>;
 /// `(id, task, encoded frames)` of one source video.
 type SourceVideo = (String, String, Vec<Vec<u8>>);
 
-/// The loader settings `avdc-data bench --dataset` measures with.
+/// The loader settings `avdc-data bench --dataset` measures with: those of a preset in `--configs`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum LoaderPreset {
-    /// Meta-World's (batch 16).
+    /// `metaworld.toml`'s (batch 16).
     Metaworld,
-    /// Bridge's (batch 32).
+    /// `bridge.toml`'s (batch 32).
     Bridge,
+}
+
+impl LoaderPreset {
+    /// The loader config of the preset file `dir/<name>.toml` (sampler, preprocessing, batch, clip cache).
+    fn loader(self, dir: &Path) -> AnyResult<LoaderConfig> {
+        let name = match self {
+            LoaderPreset::Metaworld => "metaworld",
+            LoaderPreset::Bridge => "bridge",
+        };
+        let path = dir.join(format!("{name}.toml"));
+        let cfg = avdc_train::trainer::RunConfig::load(&path, &[])?;
+        Ok(avdc_train::trainer::data::loader_config(&cfg)?)
+    }
 }
 
 /// Arguments of `avdc-data bench`.
@@ -52,6 +65,9 @@ pub struct BenchArgs {
     /// Loader preset for `--dataset`.
     #[arg(long, value_enum, default_value_t = LoaderPreset::Metaworld)]
     pub preset: LoaderPreset,
+    /// The folder of the preset files whose loader settings are measured.
+    #[arg(long, default_value = "configs")]
+    pub configs: PathBuf,
     /// K times more batches per measurement.
     #[arg(long, default_value_t = 1)]
     pub scale: usize,
@@ -256,8 +272,8 @@ pub fn run(args: &BenchArgs) -> AnyResult<i32> {
     let scale = args.scale.max(1);
     let only = args.only.as_deref();
     let mut results = Vec::new();
-    let mw = LoaderConfig::metaworld(16);
-    let bridge = LoaderConfig::bridge(32);
+    let mw = LoaderPreset::Metaworld.loader(&args.configs)?;
+    let bridge = LoaderPreset::Bridge.loader(&args.configs)?;
     if let Some(dir) = &args.dataset {
         let ds = Arc::new(
             Dataset::open(dir).with_context(|| format!("open dataset {}", dir.display()))?,

@@ -7,14 +7,25 @@
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 
-use anyhow::{Context, anyhow};
+use anyhow::Context;
 use avdc_datasets::Dataset;
 use avdc_text::TextCache;
 use avdc_train::trainer::RunConfig;
-use avdc_train::trainer::config::{EncoderChoice, TextConfig};
+use avdc_train::trainer::config::TextConfig;
 use avdc_train::trainer::text::build_encoder;
 
 use crate::exit;
+
+/// The encoders `--encoder` names.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EncoderArg {
+    /// Pretrained CLIP text model (needs --weights and --model-config).
+    Clip,
+    /// Pretrained T5 encoder (needs --weights and --model-config).
+    T5,
+    /// A seeded random encoder of CLIP's architecture (the random_clip of a config's [text]; its defaults).
+    RandomClip,
+}
 
 /// Arguments of `avdc-data embed-text`.
 #[derive(Debug, clap::Args)]
@@ -24,9 +35,9 @@ pub struct EmbedTextArgs {
     /// Take the encoder from a preset's / run's `[text]` section (configs/*.toml or RUN/config.toml).
     #[arg(long, conflicts_with_all = ["encoder"])]
     pub config: Option<PathBuf>,
-    /// `clip`, `t5` or `random-clip`.
-    #[arg(long)]
-    pub encoder: Option<String>,
+    /// The encoder, when not from --config.
+    #[arg(long, value_enum)]
+    pub encoder: Option<EncoderArg>,
     /// `tokenizer.json`.
     #[arg(long)]
     pub tokenizer: Option<PathBuf>,
@@ -46,35 +57,39 @@ fn text_config(a: &EmbedTextArgs) -> anyhow::Result<TextConfig> {
         let cfg = RunConfig::load(p, &[]).with_context(|| format!("reading {}", p.display()))?;
         return Ok(cfg.text);
     }
-    let encoder = match a.encoder.as_deref() {
-        Some("clip") => EncoderChoice::Clip,
-        Some("t5") => EncoderChoice::T5,
-        Some("random-clip") => EncoderChoice::RandomClip,
-        Some(other) => {
-            return Err(anyhow!(
-                "--encoder must be clip, t5 or random-clip, not {other:?}"
-            ));
-        }
-        None => {
-            return Err(anyhow!(
-                "give --config PRESET or --encoder clip|t5|random-clip"
-            ));
+    let encoder = a
+        .encoder
+        .ok_or_else(|| exit::Usage("give --config PRESET or --encoder".into()))?;
+    let tokenizer = a.tokenizer.clone().ok_or_else(|| {
+        exit::Usage("--tokenizer FILE (tokenizer.json) is required with --encoder".into())
+    })?;
+    let files = || -> anyhow::Result<(PathBuf, PathBuf)> {
+        match (&a.weights, &a.model_config) {
+            (Some(w), Some(c)) => Ok((w.clone(), c.clone())),
+            _ => Err(exit::Usage(
+                "--encoder clip and t5 need --weights FILE and --model-config FILE".into(),
+            )
+            .into()),
         }
     };
-    let tokenizer = a
-        .tokenizer
-        .clone()
-        .ok_or_else(|| anyhow!("--tokenizer FILE (tokenizer.json) is required with --encoder"))?;
-    let defaults: TextConfig = toml::from_str(&format!(
-        "encoder = \"random_clip\"\ntokenizer = {:?}\n",
-        tokenizer.display().to_string()
-    ))?;
-    Ok(TextConfig {
-        encoder,
-        tokenizer,
-        weights: a.weights.clone(),
-        config: a.model_config.clone(),
-        ..defaults
+    Ok(match encoder {
+        EncoderArg::Clip => {
+            let (weights, config) = files()?;
+            TextConfig::Clip {
+                tokenizer,
+                weights,
+                config,
+            }
+        }
+        EncoderArg::T5 => {
+            let (weights, config) = files()?;
+            TextConfig::T5 {
+                tokenizer,
+                weights,
+                config,
+            }
+        }
+        EncoderArg::RandomClip => TextConfig::random_clip(tokenizer),
     })
 }
 

@@ -65,8 +65,8 @@ pub fn run(a: &EvalSetArgs) -> anyhow::Result<i32> {
     let videos = select_videos(ds.len(), cfg.data.holdout_every, choice);
     let set = EvalSet::build(
         Arc::new(ds),
-        cfg.data.sampler,
-        cfg.data.preprocess,
+        cfg.sampler()?,
+        cfg.preprocess(),
         videos,
         a.count,
         a.seed,

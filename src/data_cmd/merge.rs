@@ -17,8 +17,8 @@ use avdc_datasets::schema::{SCHEMA_VERSION, expected_fingerprint};
 use avdc_datasets::shard::{ShardReader, TMP_SUFFIX, shard_file_name, stats_of};
 use sha2::{Digest, Sha256};
 
-use crate::data_cmd::Locked;
 use crate::exit;
+use crate::exit::Locked;
 
 /// Arguments of `avdc-data merge`.
 #[derive(Debug, clap::Args)]

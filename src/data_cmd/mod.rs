@@ -61,18 +61,9 @@ pub fn open(dir: &std::path::Path) -> anyhow::Result<avdc_datasets::Dataset> {
     })
 }
 
-/// An error that maps to the "locked" exit code.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}: locked by another run")]
-pub struct Locked(pub String);
-
 /// Runs `avdc-data` with `argv` (program name first) and returns the exit code.
 pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
-    let args: DataArgs = match exit::parse(argv) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    let result = match &args.command {
+    exit::main("avdc-data", argv, |args: DataArgs| match &args.command {
         Command::Stats(a) => stats::run(a),
         Command::List(a) => list::run(a),
         Command::Export(a) => export::run(a),
@@ -83,16 +74,5 @@ pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
         Command::EmbedText(a) => embed_text::run(a),
         Command::ExportLerobot(a) => export_lerobot::run(a),
         Command::Bench(a) => bench::run(a),
-    };
-    match result {
-        Ok(code) => code,
-        Err(e) => {
-            exit::print_error("avdc-data", &e);
-            if e.downcast_ref::<Locked>().is_some() {
-                exit::LOCKED
-            } else {
-                exit::ERROR
-            }
-        }
-    }
+    })
 }

@@ -70,6 +70,7 @@ fn eval_args(data: &Path, out: &Path, extra: &[&str]) -> Vec<String> {
         "--out".into(),
         p(out),
     ]);
+    // `--sampling ddim:K`, the spelling of earlier versions, still means `--steps K`.
     a.extend(args(&["--sampling", "ddim:2"]));
     a.extend(args(extra));
     a

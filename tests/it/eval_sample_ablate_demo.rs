@@ -39,8 +39,8 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
         a.extend(args(&[
             "--samples",
             "2",
-            "--sampling",
-            "ddim:2",
+            "--steps",
+            "2",
             "--json",
             "--seed",
             seed,
@@ -98,7 +98,8 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
         ("--guidance", "NaN", "finite number"),
         ("--guidance", "inf", "finite number"),
         ("--steps", "101", "1..=100"),
-        ("--steps", "0", "1..=100"),
+        ("--steps", "0", "1 or more"),
+        ("--steps", "ddim", "ddpm"),
     ] {
         let mut a = args(&["--run"]);
         a.extend([
@@ -120,7 +121,8 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
     for (flag, value, range) in [
         ("--batch", "0", "1 or more"),
         ("--guidance", "NaN", "finite number"),
-        ("--sampling", "ddim:500", "1..=100"),
+        ("--steps", "ddim:500", "1..=100"),
+        ("--steps", "500", "1..=100"),
     ] {
         let mut a = args(&["--run"]);
         a.extend([p(&r), "--data".into(), p(&dataset())]);
@@ -188,7 +190,7 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
             "1",
             "--eval-samples",
             "2",
-            "--eval-sampling-steps",
+            "--eval-steps",
             "2",
         ]));
         a.extend(small_with_data(&[]));
@@ -198,7 +200,7 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
     // An --arm-set for an arm the ablation does not have is a usage error, before anything is written.
     let typo = tmp.path().join("typo");
     let t = expect_code(
-        &ablate(&typo, &["--arm-set", "cat_x:train.lr=0.001"]),
+        &ablate(&typo, &["--arm-set", "cat_x:train.optimizer.lr=0.001"]),
         2,
         "unknown arm",
     );

@@ -53,12 +53,11 @@ fn model_overrides(meta: &serde_json::Value) -> Vec<String> {
         "num_res_blocks",
         "attention_resolutions",
         "num_head_channels",
-        "task_token_channels",
     ] {
         assert!(!c[key].is_null(), "meta.json config.{key}");
         sets.push(format!("model.{key}={}", c[key]));
     }
-    sets.push(format!("text.random_width={}", c["task_token_channels"]));
+    sets.push(format!("text.width={}", c["task_token_channels"]));
     sets.into_iter()
         .flat_map(|s| ["--set".to_string(), s])
         .collect()
@@ -67,7 +66,7 @@ fn model_overrides(meta: &serde_json::Value) -> Vec<String> {
 fn import(out: &Path, preset: &Path, extra: &[&str]) -> std::process::Output {
     let mut a = args(&["import-avdc"]);
     a.push(p(&golden("avdc-checkpoint/model-1.pt")));
-    a.extend(["--preset".into(), p(preset), "--out".into(), p(out)]);
+    a.extend(["--config".into(), p(preset), "--out".into(), p(out)]);
     a.extend(args(extra));
     run("avdc-train", &a)
 }
@@ -117,7 +116,7 @@ fn import_avdc_reproduces_the_original_outputs() {
         (WeightsChoice::Ema, "ema_output", "ema_param."),
         (WeightsChoice::Online, "online_output", "online_param."),
     ] {
-        let m = open_checkpoint(&out, choice, &device).unwrap();
+        let m = open_checkpoint(&out, choice, &[], &device).unwrap();
         assert_eq!(m.state.step, step);
         let x = Tensor::<4>::from_data(
             BurnData::new(net.clone(), [ns[0], ns[1], ns[2], ns[3]]),

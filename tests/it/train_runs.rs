@@ -286,7 +286,10 @@ fn resume_rules_nan_and_finetune() {
 
     // A NaN loss (lr 1e30 blows the weights up after step 1) stops with a clear error, keeping checkpoint 1.
     let n = tmp.path().join("nan");
-    let o = run("avdc-train", &train_args(&n, &["--set", "train.lr=1e30"]));
+    let o = run(
+        "avdc-train",
+        &train_args(&n, &["--set", "train.optimizer.lr=1e30"]),
+    );
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let t = text(&o);
     assert!(t.contains("NaN") || t.contains("inf"), "{t}");
@@ -414,6 +417,107 @@ fn resume_refuses_other_videos_and_a_changed_text_encoder() {
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("text encoder"), "{}", text(&o));
     assert_eq!(latest_step(&r), 2);
+}
+
+/// `metrics.csv` as `(step, loss, grad_norm)` strings, read by its header (older files lack later columns).
+fn loss_rows(path: &Path) -> Vec<(String, String, String)> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (s, l, g) = (col("step"), col("loss"), col("grad_norm"));
+    lines
+        .map(|line| {
+            let f: Vec<&str> = line.split(',').collect();
+            (f[s].to_string(), f[l].to_string(), f[g].to_string())
+        })
+        .collect()
+}
+
+/// A run folder written by the code before config versions (`testdata/runs/v0-tiny`, its README says how),
+/// copied to another place as a user would copy theirs. Its saved config records the old machine's absolute
+/// paths and the old keys; here it resumes to its end with the old code's loss curve (the resume's steps 5 to
+/// 8 of `expected-metrics.csv`, at one thread), once its paths point at files of the same contents, and
+/// `avdc-eval` and `avdc-finetune` take it.
+#[test]
+fn an_old_run_folder_moved_to_another_machine_resumes_evaluates_and_finetunes() {
+    let fixture = root().join("testdata/runs/v0-tiny");
+    let tmp = tempfile::tempdir().unwrap();
+    let old = tmp.path().join("old-run");
+    ingest_support::copy_tree(&fixture.join("run"), &old);
+    // The tokenizer at another path than the one recorded, with the same bytes.
+    let tokenizer = tmp.path().join("elsewhere/tokenizer.json");
+    std::fs::create_dir_all(tokenizer.parent().unwrap()).unwrap();
+    std::fs::copy(golden("clip-tokenizer/tokenizer.json"), &tokenizer).unwrap();
+    let here = [
+        "--set".to_string(),
+        format!("data.path={}", p(&dataset())),
+        "--set".to_string(),
+        format!("text.tokenizer={}", p(&tokenizer)),
+    ];
+
+    // A path that holds nothing is named.
+    let missing = tmp.path().join("no-data-here");
+    let o = run(
+        "avdc-train",
+        &resume_args(&old, &["--set", &format!("data.path={}", p(&missing))]),
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains(&p(&missing)), "{}", text(&o));
+
+    // Resumed at one thread from step 4 to the end: the old code's losses and gradient norms, bit for bit.
+    let mut a = resume_args(&old, &[]);
+    a.extend(here.iter().cloned());
+    let o = cmd("avdc-train", &a)
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    let t = expect_code(&o, 0, "resume of the old run");
+    assert!(t.contains("resumed") || t.contains("step 8"), "{t}");
+    assert_eq!(latest_step(&old), 8);
+    let want = loss_rows(&fixture.join("expected-metrics.csv"));
+    let got = loss_rows(&old.join("metrics.csv"));
+    assert_eq!(got.len(), 8, "{got:?}");
+    assert_eq!(
+        &got[4..],
+        &want[4..],
+        "steps 5 to 8: (step, loss, grad_norm)"
+    );
+    // The run now carries today's config, with the paths as given and its old meaning kept.
+    let saved = std::fs::read_to_string(old.join("config.toml")).unwrap();
+    assert!(saved.contains("version = 2"), "{saved}");
+    assert!(saved.contains("last_batch = \"short\""), "{saved}");
+    assert!(saved.contains(&p(&tokenizer)), "{saved}");
+
+    // Evaluated: the checkpoint's own shapes, the text files where they are now.
+    let mut e = args(&["--run"]);
+    e.extend([p(&old), "--data".into(), p(&dataset())]);
+    e.extend(args(&["--samples", "1", "--batch", "1", "--steps", "2"]));
+    e.extend(["--out".into(), p(&tmp.path().join("eval"))]);
+    e.extend(here.iter().skip(2).cloned());
+    expect_code(&run("avdc-eval", &e), 0, "avdc-eval of the old run");
+
+    // Fine-tuned from: the source's config (upgraded), the text files where they are now.
+    let ft = tmp.path().join("ft");
+    let mut f = args(&["--from"]);
+    f.extend([
+        p(&old),
+        "--data".into(),
+        p(&dataset()),
+        "--run".into(),
+        p(&ft),
+    ]);
+    f.extend(args(&["--steps", "1"]));
+    f.extend(here.iter().skip(2).cloned());
+    let t = expect_code(
+        &run("avdc-finetune", &f),
+        0,
+        "avdc-finetune from the old run",
+    );
+    assert!(t.contains("fine-tuned from"), "{t}");
+    let ft_cfg = std::fs::read_to_string(ft.join("config.toml")).unwrap();
+    assert!(ft_cfg.contains("[provenance]"), "{ft_cfg}");
+    assert!(ft_cfg.contains("weights = \"ema\""), "{ft_cfg}");
 }
 
 /// `avdc-train describe --json` on the paper presets gives the paper's parameter counts.
@@ -708,7 +812,7 @@ fn training_tools_refuse_a_damaged_dataset_and_resume_from_the_checksum_cache() 
 
     let mut a = args(&["--run"]);
     a.extend([p(&r), "--data".into(), p(&ds)]);
-    a.extend(args(&["--samples", "1", "--sampling", "ddim:2"]));
+    a.extend(args(&["--samples", "1", "--steps", "2"]));
     refused("eval", &run("avdc-eval", &a));
 
     let ft = tmp.path().join("ft");

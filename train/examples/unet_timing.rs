@@ -1,7 +1,7 @@
 //! Times the AVDC UNet on the flex CPU backend: forward at batch 1 and forward+backward at
-//! batch 2 for a preset (default `tiny-cpu`).
+//! batch 2 for a preset (default `configs/tiny-cpu.toml`).
 //!
-//! `cargo run -p avdc-train --example unet_timing [-- PRESET [ITERS]]`
+//! `cargo run -p avdc-train --example unet_timing [-- PRESET.toml [ITERS]]`
 //! (dev profile: this crate at opt-level 1, dependencies at 2; see the root Cargo.toml).
 
 use std::time::Instant;
@@ -27,9 +27,13 @@ fn inputs(
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let preset = args.get(1).map(String::as_str).unwrap_or("tiny-cpu");
+    let preset = args
+        .get(1)
+        .map(String::as_str)
+        .unwrap_or("configs/tiny-cpu.toml");
     let iters: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(5);
-    let cfg = UnetConfig::preset(preset)?;
+    let run = avdc_train::trainer::RunConfig::load(std::path::Path::new(preset), &[])?;
+    let cfg = run.unet(run.text.token_width_or_documented());
     let device = Device::flex();
     device.seed(0);
 

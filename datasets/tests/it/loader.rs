@@ -11,7 +11,7 @@ use avdc_datasets::loader::{
 use avdc_datasets::sampler::Sampler;
 use avdc_datasets::schema::Codec;
 use avdc_datasets::transform::{Preprocess, Size};
-use loader_support::{H, LENGTHS, W, standard};
+use loader_support::{H, LENGTHS, W, avdc, standard};
 
 /// Centre crop 32x24 of 40x30 at (4, 3), then a random 16x16 inside it: x in [4, 20], y in [3, 11].
 fn crop_preset() -> Preprocess {
@@ -221,7 +221,7 @@ fn bridge_preset_resizes_to_48x64() {
     let (_dir, ds) = open(Codec::Raw);
     let cfg = LoaderConfig {
         epochs: Some(1),
-        ..LoaderConfig::bridge(4)
+        ..avdc::bridge_loader(4)
     };
     let b = &all_batches(&ds, &cfg, Cursor::default())[0];
     assert_eq!(b.x_shape, [4, 18, 48, 64]);
@@ -235,13 +235,13 @@ fn configuration_errors_name_the_key() {
     let bad_rank = LoaderConfig {
         rank: 2,
         world_size: 2,
-        ..config(Sampler::metaworld(), 2)
+        ..config(avdc::metaworld_sampler(), 2)
     };
     assert!(matches!(
         BatchBuilder::new(ds.clone(), &bad_rank),
         Err(LoaderError::Config { key: "rank", .. })
     ));
-    let zero = config(Sampler::metaworld(), 0);
+    let zero = config(avdc::metaworld_sampler(), 0);
     assert!(matches!(
         BatchBuilder::new(ds.clone(), &zero),
         Err(LoaderError::Config {
@@ -256,14 +256,14 @@ fn configuration_errors_name_the_key() {
     };
     let big = LoaderConfig {
         preprocess: crop,
-        ..config(Sampler::metaworld(), 2)
+        ..config(avdc::metaworld_sampler(), 2)
     };
     let err = BatchBuilder::new(ds.clone(), &big).unwrap_err();
     assert!(err.to_string().contains("video 0"), "{err}");
     // `drop` with more ranks x batch than samples leaves nothing to load.
     let empty = LoaderConfig {
         last_batch: LastBatch::Drop,
-        ..config(Sampler::metaworld(), 7)
+        ..config(avdc::metaworld_sampler(), 7)
     };
     assert!(matches!(
         BatchBuilder::new(ds.clone(), &empty),
@@ -281,14 +281,14 @@ fn mixed_frame_sizes_without_resize_are_refused() {
     ];
     loader_support::write_dataset(dir.path(), &recs, Codec::Raw, 1 << 30);
     let ds = Arc::new(Dataset::open(dir.path()).unwrap());
-    let cfg = LoaderConfig::new(Sampler::metaworld(), Preprocess::default(), 2);
+    let cfg = LoaderConfig::new(avdc::metaworld_sampler(), Preprocess::default(), 2);
     assert!(matches!(
         BatchBuilder::new(ds.clone(), &cfg),
         Err(LoaderError::MixedSizes { video: 1, .. })
     ));
     // With a resize in the preset they can share a batch.
     let cfg = LoaderConfig::new(
-        Sampler::metaworld(),
+        avdc::metaworld_sampler(),
         Preprocess {
             resize: Some(Size::new(8, 8)),
             ..Preprocess::default()
@@ -305,7 +305,7 @@ fn clip_cache_changes_nothing_but_speed() {
     let cached = LoaderConfig {
         epochs: Some(3),
         seed: 4,
-        ..LoaderConfig::bridge(4)
+        ..avdc::bridge_loader(4)
     };
     assert!(cached.cache_bytes > 0);
     let plain = LoaderConfig {

@@ -14,7 +14,7 @@ use avdc_datasets::loader::{
 use avdc_datasets::sampler::Sampler;
 use avdc_datasets::schema::Codec;
 use avdc_datasets::transform::{Preprocess, Size};
-use loader_support::{H, W, record, standard, write_dataset};
+use loader_support::{H, W, avdc, record, standard, write_dataset};
 
 /// One batch as `cursor>next: e.p.i.v.s.x.y ...` (epoch, position, item, video, start, crop corner of each
 /// sample): everything a sample's spec is made of besides what follows from its video and start.
@@ -195,7 +195,7 @@ fn short_and_drop_give_the_batches_of_the_loader_before_carry() {
 
 #[test]
 fn carry_is_the_default() {
-    assert_eq!(LoaderConfig::metaworld(8).last_batch, LastBatch::Carry);
+    assert_eq!(avdc::metaworld_loader(8).last_batch, LastBatch::Carry);
     let c: LoaderConfig = serde_json::from_value(serde_json::json!({
         "sampler": {"kind": "adaptive", "frames": 8},
         "preprocess": {},

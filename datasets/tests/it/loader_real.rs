@@ -8,7 +8,7 @@ use std::sync::Arc;
 use avdc_datasets::Dataset;
 use avdc_datasets::loader::{Batch, Cursor, Loader, LoaderConfig};
 use avdc_datasets::schema::Codec;
-use loader_support::{metaworld_records, shared_data, write_dataset};
+use loader_support::{avdc, metaworld_records, shared_data, write_dataset};
 
 fn load(codec: Codec) -> (tempfile::TempDir, Arc<Dataset>) {
     let recs = metaworld_records(&shared_data().join("metaworld-avdc-dense"), codec);
@@ -34,7 +34,7 @@ fn metaworld_preset_on_real_frames() {
     let cfg = LoaderConfig {
         seed: 3,
         epochs: Some(2),
-        ..LoaderConfig::metaworld(4)
+        ..avdc::metaworld_loader(4)
     };
     let a: Vec<Batch> = Loader::new(png.clone(), &cfg, Cursor::default())
         .unwrap()

@@ -1,5 +1,6 @@
 //! Preprocessing: PIL-exact bilinear resize, AVDC's crops, channel-major [0, 1] output.
 
+use crate::loader_support::avdc;
 use avdc_datasets::transform::{
     CropChoice, Preprocess, RgbView, Scratch, Size, TransformError, preprocess_image,
 };
@@ -147,14 +148,14 @@ fn same_size_resize_is_identity() {
 
 #[test]
 fn metaworld_crops_follow_avdc() {
-    let mw = Preprocess::metaworld();
+    let mw = avdc::metaworld_preprocess();
     // CenterCrop 160 of 320x240 at (80, 40), then RandomCrop 128 with x, y in 0..=32: net x in [80, 112], y in [40, 72].
     let centre = mw.geometry(320, 240, CropChoice::Center).unwrap();
     assert_eq!(centre.window, (96, 56, Size::new(128, 128)));
     assert_eq!(centre.output, Size::new(128, 128));
     // The centred window is the non-DA / inference crop: CenterCrop 128 of 320x240 at ((320-128)/2, (240-128)/2).
     assert_eq!(
-        Preprocess::metaworld_center()
+        avdc::metaworld_center_preprocess()
             .geometry(320, 240, CropChoice::Center)
             .unwrap()
             .window,
@@ -254,7 +255,7 @@ fn bad_geometry_is_a_typed_error() {
         z.geometry(320, 240, CropChoice::Center),
         Err(TransformError::ZeroSize { step: "resize", .. })
     ));
-    let g = Preprocess::bridge()
+    let g = avdc::bridge_preprocess()
         .geometry(8, 8, CropChoice::Center)
         .unwrap();
     let small = vec![0u8; 4 * 4 * 3];
@@ -269,14 +270,14 @@ fn bad_geometry_is_a_typed_error() {
 
 #[test]
 fn presets_are_serde_with_unknown_keys_refused() {
-    let json = serde_json::to_string(&Preprocess::metaworld()).unwrap();
+    let json = serde_json::to_string(&avdc::metaworld_preprocess()).unwrap();
     assert_eq!(
         serde_json::from_str::<Preprocess>(&json).unwrap(),
-        Preprocess::metaworld()
+        avdc::metaworld_preprocess()
     );
     let bridge: Preprocess =
         serde_json::from_str(r#"{"resize": {"width": 64, "height": 48}}"#).unwrap();
-    assert_eq!(bridge, Preprocess::bridge());
+    assert_eq!(bridge, avdc::bridge_preprocess());
     assert!(
         serde_json::from_str::<Preprocess>(
             r#"{"resize": {"width": 64, "height": 48}, "flip": true}"#

@@ -29,9 +29,7 @@ pub fn tiny_preset() -> PathBuf {
 pub fn small_sets() -> Vec<String> {
     [
         "model.image_size=[16,16]",
-        "data.preprocess.resize={width=16,height=16}",
         "model.sample_per_seq=4",
-        "data.sampler={kind=\"adaptive\",frames=4}",
         "train.batch_size=2",
         "train.save_every=1",
         "train.sample_every=0",

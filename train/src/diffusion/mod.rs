@@ -31,8 +31,6 @@ use burn::tensor::{Device, Tensor, TensorData};
 pub struct DiffusionConfig {
     /// Diffusion steps T (`timesteps=100`).
     pub timesteps: usize,
-    /// Sampling steps S: `S == T` is ancestral DDPM, `S < T` is DDIM (`sampling_timesteps`).
-    pub sampling_timesteps: usize,
     /// DDIM η (`ddim_sampling_eta=0`).
     pub ddim_eta: f64,
     /// The min-SNR clip γ of the loss weight (`min_snr_gamma=5`).
@@ -45,7 +43,6 @@ impl Default for DiffusionConfig {
     fn default() -> Self {
         Self {
             timesteps: 100,
-            sampling_timesteps: 100,
             ddim_eta: 0.0,
             min_snr_gamma: 5.0,
             cond_drop_prob: 0.1,
@@ -127,13 +124,6 @@ impl GaussianDiffusion {
         let bad = |key, value: String, reason| Err(DiffusionError::Config { key, value, reason });
         if config.timesteps == 0 {
             return bad("timesteps", "0".into(), "must be at least 1");
-        }
-        if config.sampling_timesteps == 0 || config.sampling_timesteps > config.timesteps {
-            return bad(
-                "sampling_timesteps",
-                config.sampling_timesteps.to_string(),
-                "must be in 1..=timesteps",
-            );
         }
         if !(0.0..=1.0).contains(&config.cond_drop_prob) {
             return bad(

@@ -284,8 +284,9 @@ impl GaussianDiffusion {
         Ok(Self::finish(img, all))
     }
 
-    /// `sample`: DDPM when the configured `sampling_timesteps == T`, DDIM (η from the config)
-    /// otherwise. `x_cond` `[B, 3, H, W]`, `tokens` `[B, L, D]`, `shape` `[B, 3F, H, W]`.
+    /// `sample` with `steps` sampling steps (the original's `sampling_timesteps`): ancestral DDPM when
+    /// `steps == T`, DDIM (η from the config) below. `x_cond` `[B, 3, H, W]`, `tokens` `[B, L, D]`, `shape`
+    /// `[B, 3F, H, W]`.
     #[allow(clippy::too_many_arguments)]
     pub fn sample<M: Denoiser + ?Sized, N: NoiseSource + ?Sized>(
         &self,
@@ -294,10 +295,11 @@ impl GaussianDiffusion {
         x_cond: Tensor<4>,
         tokens: Tensor<3>,
         guidance_weight: f64,
+        steps: usize,
         noise: &mut N,
         return_all: bool,
     ) -> Result<SampleOutput, DiffusionError> {
-        let s = self.config().sampling_timesteps;
+        let s = steps;
         if s < self.timesteps() {
             let eta = self.config().ddim_eta;
             self.ddim_sample(

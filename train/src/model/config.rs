@@ -1,8 +1,8 @@
-//! Model configuration: the UNet/Perceiver hyper-parameters and the paper's presets.
+//! Model configuration: the UNet/Perceiver hyper-parameters.
 //!
-//! `docs/reference.md#presets` (the `UnetMW`/`UnetThor`/`UnetBridge` constructors of
-//! `flowdiffusion/unet.py`, the paper's Table 4) and `docs/reference.md#perceiver` (the Perceiver
-//! defaults of imagen-pytorch's `PerceiverResampler`).
+//! The paper's presets (the `UnetMW`/`UnetThor`/`UnetBridge` constructors of `flowdiffusion/unet.py`, the
+//! paper's Table 4, `docs/reference.md#presets`) live only in `configs/*.toml`, whose parameter counts a test
+//! checks; `docs/reference.md#perceiver` has the Perceiver defaults of imagen-pytorch's `PerceiverResampler`.
 //! Fixed by the original and therefore not configurable: 3 output channels, dropout 0,
 //! `use_scale_shift_norm=False`, `resblock_updown=False`, `conv_resample=True`, `dims=3`,
 //! GroupNorm(32, eps 1e-5), legacy qkv order.
@@ -89,7 +89,9 @@ pub struct UnetConfig {
     pub attention_resolutions: Vec<usize>,
     /// Channels per attention head (heads = C / num_head_channels).
     pub num_head_channels: usize,
-    /// Width of the text tokens fed to the Perceiver (512 CLIP, 768 T5-base).
+    /// Width of the text tokens fed to the Perceiver (512 CLIP, 768 T5-base). Not a config key: it is the
+    /// text encoder's width, which a run config states once, in `[text]`, and `RunConfig::unet` fills in.
+    #[serde(skip)]
     pub task_token_channels: usize,
     /// Text length in tokens the data pipeline pads to (CLIP: 77); at most
     /// `perceiver.max_seq_len`.
@@ -113,70 +115,9 @@ pub enum ConfigError {
         /// Why it is unusable.
         reason: String,
     },
-    /// No preset of that name.
-    #[error("unknown model preset `{0}` (known: metaworld, ithor, bridge, tiny-cpu)")]
-    UnknownPreset(String),
 }
 
 impl UnetConfig {
-    /// Meta-World (`UnetMW`): 128×128, C0 128, mult (1,2,3,4,5), 2 ResBlocks, attention at 8 and 16;
-    /// 201,087,649 parameters.
-    pub fn metaworld() -> Self {
-        Self::paper([128, 128], 8, 128, vec![1, 2, 3, 4, 5], 2, vec![8, 16])
-    }
-
-    /// iTHOR (`UnetThor`): 64×64, C0 128, mult (1,2,4), 3 ResBlocks, attention at 4 (and 8, which
-    /// does not occur); 108,837,665 parameters.
-    pub fn ithor() -> Self {
-        Self::paper([64, 64], 8, 128, vec![1, 2, 4], 3, vec![4, 8])
-    }
-
-    /// Bridge (`UnetBridge`): 48×64, T = 7, C0 160, mult (1,2,4), 3 ResBlocks, attention at 4;
-    /// 165,638,177 parameters.
-    pub fn bridge() -> Self {
-        Self::paper([48, 64], 7, 160, vec![1, 2, 4], 3, vec![4, 8])
-    }
-
-    /// The CPU test/demo preset: 32×32, T = 8 (7 future frames), C0 32, mult (1,2,4), 1 ResBlock,
-    /// attention at downsample factor 4, 32 channels per head, 512-wide tokens, 77 tokens.
-    pub fn tiny_cpu() -> Self {
-        Self::paper([32, 32], 8, 32, vec![1, 2, 4], 1, vec![4])
-    }
-
-    fn paper(
-        image_size: [usize; 2],
-        sample_per_seq: usize,
-        model_channels: usize,
-        channel_mult: Vec<usize>,
-        num_res_blocks: usize,
-        attention_resolutions: Vec<usize>,
-    ) -> Self {
-        Self {
-            image_size,
-            sample_per_seq,
-            model_channels,
-            channel_mult,
-            num_res_blocks,
-            attention_resolutions,
-            num_head_channels: 32,
-            task_token_channels: 512,
-            text_len: 77,
-            conditioning: Conditioning::CatC,
-            perceiver: PerceiverConfig::default(),
-        }
-    }
-
-    /// A preset by name: `metaworld`, `ithor`, `bridge`, `tiny-cpu` (or `tiny_cpu`).
-    pub fn preset(name: &str) -> Result<Self, ConfigError> {
-        match name {
-            "metaworld" | "mw" => Ok(Self::metaworld()),
-            "ithor" | "thor" => Ok(Self::ithor()),
-            "bridge" => Ok(Self::bridge()),
-            "tiny-cpu" | "tiny_cpu" => Ok(Self::tiny_cpu()),
-            other => Err(ConfigError::UnknownPreset(other.to_string())),
-        }
-    }
-
     /// F: the number of predicted frames (`sample_per_seq − 1`).
     pub fn future_frames(&self) -> usize {
         self.sample_per_seq.saturating_sub(1)

@@ -19,14 +19,17 @@ use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
 use super::TrainError;
+use super::config::{RunConfig, RunConfigError, SamplingSteps, TextConfig};
 use super::eval::{EvalOptions, evaluate};
 use super::load::WeightsChoice;
 use super::run::{StopReason, TrainOptions, train};
 use super::signals::StopFlag;
+use crate::model::Conditioning;
 use crate::report::{Plot, Series};
 
 /// Which ablation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Ablation {
     /// `cat_c` vs `cat_t`.
     FirstFrame,
@@ -35,25 +38,96 @@ pub enum Ablation {
 }
 
 impl Ablation {
-    /// The arms and the `--set` overrides that define them.
-    pub fn arms(self) -> Vec<(&'static str, Vec<String>)> {
+    /// The arms' names (each arm's run folder is `OUT/<arm>`).
+    pub fn arms(self) -> [&'static str; 2] {
         match self {
-            Ablation::FirstFrame => vec![
-                ("cat_c", vec!["model.conditioning=cat_c".into()]),
-                ("cat_t", vec!["model.conditioning=cat_t".into()]),
-            ],
-            Ablation::TextEncoder => vec![
-                ("clip", vec!["text.encoder=clip".into()]),
-                (
-                    "t5",
-                    vec![
-                        "text.encoder=t5".into(),
-                        "model.task_token_channels=768".into(),
-                    ],
-                ),
-            ],
+            Ablation::FirstFrame => ["cat_c", "cat_t"],
+            Ablation::TextEncoder => ["clip", "t5"],
         }
     }
+
+    /// The config of arm `arm`: `base` with the arm's setting. The text-encoder arms keep `base`'s files and
+    /// change only the encoder kind, so the T5 arm's files come from the caller's overrides of that arm
+    /// ([`Ablation::check_arms`] refuses two arms on the same files).
+    pub fn arm_config(self, arm: &str, base: &RunConfig) -> Result<RunConfig, RunConfigError> {
+        let mut c = base.clone();
+        match (self, arm) {
+            (Ablation::FirstFrame, "cat_c") => c.model.conditioning = Conditioning::CatC,
+            (Ablation::FirstFrame, "cat_t") => c.model.conditioning = Conditioning::CatT,
+            (Ablation::TextEncoder, "clip" | "t5") => {
+                let (TextConfig::Clip {
+                    tokenizer,
+                    weights,
+                    config,
+                }
+                | TextConfig::T5 {
+                    tokenizer,
+                    weights,
+                    config,
+                }) = base.text.clone()
+                else {
+                    return Err(RunConfigError::Inconsistent {
+                        key: "text.kind",
+                        reason: format!(
+                            "the text-encoder ablation compares pretrained encoders, but the preset's is {}",
+                            base.text.kind()
+                        ),
+                    });
+                };
+                c.text = if arm == "clip" {
+                    TextConfig::Clip {
+                        tokenizer,
+                        weights,
+                        config,
+                    }
+                } else {
+                    TextConfig::T5 {
+                        tokenizer,
+                        weights,
+                        config,
+                    }
+                };
+            }
+            _ => {
+                return Err(RunConfigError::Inconsistent {
+                    key: "arm",
+                    reason: format!(
+                        "{arm:?} is not an arm of this ablation (its arms: {})",
+                        self.arms().join(", ")
+                    ),
+                });
+            }
+        }
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Refuses arms that would train the same thing: the text-encoder arms on the same weights file.
+    pub fn check_arms(self, arms: &[Arm]) -> Result<(), RunConfigError> {
+        if let [a, b] = arms
+            && let (TextConfig::Clip { weights: wa, .. }, TextConfig::T5 { weights: wb, .. }) =
+                (&a.config.text, &b.config.text)
+            && wa == wb
+        {
+            return Err(RunConfigError::Inconsistent {
+                key: "text.weights",
+                reason: format!(
+                    "the t5 arm uses the clip arm's weights ({}); give it T5's files with --arm-set t5:text.weights=... (and text.config, text.tokenizer)",
+                    wa.display()
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// One arm: its name and resolved config.
+#[derive(Debug, Clone)]
+pub struct Arm {
+    /// `cat_c`, `t5`, ...
+    pub name: String,
+    /// The arm's config ([`Ablation::arm_config`] plus the command line's overrides of it).
+    pub config: RunConfig,
 }
 
 /// How to run an ablation.
@@ -61,25 +135,23 @@ impl Ablation {
 pub struct AblateOptions {
     /// Which ablation.
     pub ablation: Ablation,
-    /// The preset both arms start from.
-    pub config: PathBuf,
+    /// The arms, in order.
+    pub arms: Vec<Arm>,
     /// The dataset (training; its held-out split is evaluated).
     pub data: PathBuf,
     /// Output folder.
     pub out: PathBuf,
-    /// Steps per arm (default: the preset's `train.steps`).
+    /// Steps per arm (default: the first arm's `train.steps`).
     pub steps: Option<u64>,
+    /// Stop each arm of this invocation at this step (checkpointed and evaluated if due; the next invocation
+    /// continues).
+    pub max_steps: Option<u64>,
     /// Evaluate every this many steps.
     pub eval_every: u64,
     /// Generated videos per evaluation.
     pub eval_samples: usize,
-    /// Sampling steps of the evaluation (default: the preset's `sample.steps`, else its
-    /// `diffusion.sampling_timesteps`).
-    pub eval_sampling_steps: Option<usize>,
-    /// Overrides for both arms.
-    pub sets: Vec<String>,
-    /// Extra overrides per arm (`arm` → sets), e.g. the T5 arm's weight paths.
-    pub arm_sets: Vec<(String, String)>,
+    /// Sampling steps of the evaluation (default: the arm's `sample.steps`).
+    pub eval_steps: Option<SamplingSteps>,
     /// Stop (at a step boundary, after a checkpoint) before this much wall time.
     pub time_budget: Option<Duration>,
     /// The device.
@@ -205,10 +277,9 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
     let lock = avdc_checkpoints::RunLock::acquire(&opts.out, &opts.command)?;
     let result = ablate_locked(opts);
     let arm_started = opts
-        .ablation
-        .arms()
+        .arms
         .iter()
-        .any(|(arm, _)| opts.out.join(arm).exists());
+        .any(|arm| opts.out.join(&arm.name).exists());
     if result.is_err() && created && !arm_started {
         let _ = std::fs::remove_file(opts.out.join("lock"));
         let _ = std::fs::remove_dir(&opts.out);
@@ -219,24 +290,19 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
 
 fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
     let t0 = Instant::now();
-    let preset = super::RunConfig::load(&opts.config, &opts.sets)?;
-    let total = opts.steps.unwrap_or(preset.train.steps);
+    opts.ablation.check_arms(&opts.arms)?;
+    let Some(first) = opts.arms.first() else {
+        return Err(TrainError::Usage {
+            flag: "--arm",
+            reason: "no arm to run".into(),
+        });
+    };
+    let total = opts.steps.unwrap_or(first.config.train.steps);
     let every = opts.eval_every.max(1);
-    let arms = opts.ablation.arms();
     let mut finished = true;
-    'arms: for (arm, arm_sets) in &arms {
-        let run = opts.out.join(arm);
+    'arms: for arm in &opts.arms {
+        let run = opts.out.join(&arm.name);
         let evals_path = run.join("evals.json");
-        let mut sets = opts.sets.clone();
-        sets.extend(arm_sets.iter().cloned());
-        sets.extend(
-            opts.arm_sets
-                .iter()
-                .filter(|(a, _)| a == arm)
-                .map(|(_, s)| s.clone()),
-        );
-        sets.push(format!("data.path={}", opts.data.display()));
-        sets.push(format!("train.steps={total}"));
         loop {
             let step = latest_step(&run)?;
             let mut points = read_points(&evals_path)?;
@@ -248,7 +314,8 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                     checkpoint: run.clone(),
                     data: opts.data.clone(),
                     samples: opts.eval_samples,
-                    steps: opts.eval_sampling_steps,
+                    steps: opts.eval_steps,
+                    sets: Vec::new(),
                     guidance: None,
                     weights: WeightsChoice::Ema,
                     seed: 1234,
@@ -286,11 +353,17 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
             if step >= total {
                 break;
             }
+            if opts.max_steps.is_some_and(|m| step >= m) {
+                finished = false;
+                break;
+            }
             if opts.stop.is_set() {
                 finished = false;
                 break 'arms;
             }
-            let next = ((step / every + 1) * every).min(total);
+            let next = ((step / every + 1) * every)
+                .min(total)
+                .min(opts.max_steps.unwrap_or(u64::MAX));
             let budget = match opts.time_budget {
                 Some(b) => match b.checked_sub(t0.elapsed()) {
                     Some(left) if left > Duration::from_secs(1) => Some(left),
@@ -302,16 +375,15 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                 None => None,
             };
             let outcome = train(&TrainOptions {
-                run: run.clone(),
-                config: Some(super::run::ConfigSource::Preset(opts.config.clone())),
-                sets: sets.clone(),
+                config: Some(arm.config.clone()),
                 resume: true,
+                data: Some(opts.data.clone()),
+                steps: Some(total),
                 max_steps: Some(next),
                 time_budget: budget,
-                device: opts.device.clone(),
-                init_weights: None,
                 command: opts.command.clone(),
                 stop: opts.stop.clone(),
+                ..TrainOptions::new(run.clone(), opts.device.clone())
             })?;
             if matches!(outcome.reason, StopReason::TimeBudget | StopReason::Signal) {
                 finished = false;
@@ -319,11 +391,8 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
             }
         }
     }
-    write_outputs(
-        opts,
-        &arms.iter().map(|(a, _)| *a).collect::<Vec<_>>(),
-        finished,
-    )
+    let names: Vec<&str> = opts.arms.iter().map(|a| a.name.as_str()).collect();
+    write_outputs(opts, &names, finished)
 }
 
 fn write_outputs(

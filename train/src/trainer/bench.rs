@@ -17,7 +17,7 @@ use super::state;
 use crate::diffusion::{DiffusionRng, GaussianDiffusion};
 use crate::ema::Ema;
 use crate::model::AvdcUnet;
-use crate::optim::{Adam, AdamConfig};
+use crate::optim::Adam;
 
 /// What the benchmark measured.
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
@@ -146,7 +146,8 @@ pub fn bench(
     } = opts;
     let sample_repeats = sample_repeats.max(1);
     let ad = device.clone().autodiff();
-    let m = &cfg.model;
+    let unet = cfg.unet(cfg.text.token_width_or_documented());
+    let m = &unet;
     let (h, w) = (m.image_size[0], m.image_size[1]);
     let f = m.sample_per_seq - 1;
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
@@ -156,10 +157,7 @@ pub fn bench(
         .iter()
         .map(|p| p.shape.iter().product::<usize>())
         .sum();
-    let mut adam = Adam::new(AdamConfig {
-        lr: cfg.train.lr,
-        ..AdamConfig::default()
-    });
+    let mut adam = Adam::new(cfg.train.optimizer.clone());
     let mut rng = DiffusionRng::new(0);
     let data = |shape: [usize; 4], dev: &Device| {
         Tensor::<4>::random(shape, Distribution::Uniform(0.0, 1.0), dev)
@@ -269,7 +267,7 @@ pub fn bench(
         })?;
         let fresh = AvdcUnet::new(m, device, 1)?;
         let _loaded = state::load_model(fresh, &ck.files[state::MODEL_FILE], "bench model")?;
-        let mut adam2 = Adam::new(AdamConfig::default());
+        let mut adam2 = Adam::new(cfg.train.optimizer.clone());
         state::load_optimizer(
             &mut adam2,
             &eval_model,
@@ -615,7 +613,8 @@ pub fn ops_series(
         })
         .collect::<Result<Vec<_>, _>>()?;
     let ad = device.clone().autodiff();
-    let m = &cfg.model;
+    let unet = cfg.unet(cfg.text.token_width_or_documented());
+    let m = &unet;
     let (h, w) = (m.image_size[0], m.image_size[1]);
     let f = m.sample_per_seq - 1;
     let c = m.model_channels;
@@ -663,10 +662,7 @@ pub fn ops_series(
     let sdy = host(spatial.out_len(), 4);
     let (tw, tb) = (host(c * c * 3, 5), host(c, 6));
     let (gw, gb) = (vec![1.0f32; c], vec![0.0f32; c]);
-    let mut adam = Adam::new(AdamConfig {
-        lr: cfg.train.lr,
-        ..AdamConfig::default()
-    });
+    let mut adam = Adam::new(cfg.train.optimizer.clone());
     let mut rng = DiffusionRng::new(0);
     // One set of gradients for the Adam timing (the step's cost does not depend on their values).
     let grads_src = {

@@ -8,9 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use avdc_datasets::integrity::CheckReport;
-use avdc_datasets::loader::{
-    Batch, BatchBuilder, Cursor, LastBatch, Loader, LoaderConfig, LoaderError,
-};
+use avdc_datasets::loader::{Batch, BatchBuilder, Cursor, LastBatch, Loader, LoaderConfig};
 use avdc_datasets::{Dataset, Manifest, ShardError};
 
 use super::TrainError;
@@ -90,14 +88,14 @@ pub fn train_videos(n: usize, every: usize) -> Vec<usize> {
 }
 
 /// The loader config of a run (`train.batch_size`, `train.seed`, the data section).
-pub fn loader_config(cfg: &RunConfig) -> LoaderConfig {
-    let mut l = LoaderConfig::new(cfg.data.sampler, cfg.data.preprocess, cfg.train.batch_size);
+pub fn loader_config(cfg: &RunConfig) -> Result<LoaderConfig, TrainError> {
+    let mut l = LoaderConfig::new(cfg.sampler()?, cfg.preprocess(), cfg.train.batch_size);
     l.seed = cfg.train.seed;
     l.last_batch = cfg.data.last_batch;
     l.threads = cfg.data.threads.max(1);
     l.prefetch = cfg.data.prefetch.max(1);
     l.cache_bytes = cfg.data.cache_mb << 20;
-    l
+    Ok(l)
 }
 
 /// The training loader from `cursor`, over the training videos only.
@@ -105,10 +103,10 @@ pub fn train_loader(
     dataset: Arc<Dataset>,
     cfg: &RunConfig,
     cursor: Cursor,
-) -> Result<Loader, LoaderError> {
-    let mut l = loader_config(cfg);
+) -> Result<Loader, TrainError> {
+    let mut l = loader_config(cfg)?;
     l.videos = Some(train_videos(dataset.len(), cfg.data.holdout_every));
-    Loader::new(dataset, &l, cursor)
+    Ok(Loader::new(dataset, &l, cursor)?)
 }
 
 /// Evaluation clips of `videos`, in batches of at most `batch`, until `n` samples: epoch after epoch in a fixed
@@ -123,11 +121,11 @@ pub fn eval_batches(
     batch: usize,
     random_draws: bool,
     seed: u64,
-) -> Result<Vec<Batch>, LoaderError> {
+) -> Result<Vec<Batch>, TrainError> {
     if videos.is_empty() || n == 0 {
         return Ok(Vec::new());
     }
-    let mut l = loader_config(cfg);
+    let mut l = loader_config(cfg)?;
     l.videos = Some(videos);
     l.shuffle = false;
     l.random_draws = random_draws;

@@ -92,12 +92,14 @@ impl Denoiser for CachedText<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::UnetConfig;
     use burn::tensor::{Device, Distribution, TensorData};
 
     #[test]
     fn cached_text_gives_the_same_v_and_reuses_the_conditioning() {
-        let cfg = UnetConfig::preset("tiny-cpu").expect("preset");
+        let preset =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/tiny-cpu.toml");
+        let cfg = crate::trainer::RunConfig::load(&preset, &[]).expect("preset");
+        let cfg = cfg.unet(cfg.text.token_width().expect("random encoder width"));
         let device = Device::flex();
         device.seed(4);
         let model = AvdcUnet::new(&cfg, &device, 1).expect("model");

@@ -26,7 +26,7 @@ use burn::tensor::Device;
 use serde::Serialize;
 
 use super::TrainError;
-use super::config::RunConfig;
+use super::config::{RunConfig, SamplingSteps};
 use super::generate::generate;
 use super::load::{LoadedModel, WeightsChoice, open_checkpoint};
 use super::progress::Progress;
@@ -48,8 +48,10 @@ pub struct EvalOptions {
     pub data: PathBuf,
     /// Number of clips to draw when no `eval_set` is given.
     pub samples: usize,
-    /// Sampling steps (`ddim:K` → K; `ddpm` → the diffusion's T).
-    pub steps: Option<usize>,
+    /// Sampling steps (default: the run's `sample.steps`; `ddpm` is the run's own `diffusion.timesteps`).
+    pub steps: Option<SamplingSteps>,
+    /// The command line's overrides of the run's saved config (what a resume may change: paths, `sample.*`).
+    pub sets: Vec<String>,
     /// Guidance weight (default: the run's `sample.guidance`).
     pub guidance: Option<f64>,
     /// EMA or online weights.
@@ -170,20 +172,23 @@ fn same_dir(a: &Path, b: &Path) -> bool {
 
 /// Refuses a sampling-step count the run's diffusion cannot take: 0, or more than its `diffusion.timesteps`
 /// (DDIM walks a subset of the trained timesteps). `flag` names the option for the message.
-pub fn check_steps(
+/// The sampling steps of an evaluation or a sample: `steps` for the run of `cfg` (its `sample.steps` when
+/// `None`). A count above the run's `diffusion.timesteps` is a usage error naming `flag`.
+pub fn sampling_steps(
     flag: &'static str,
-    steps: Option<usize>,
+    steps: Option<SamplingSteps>,
     cfg: &RunConfig,
-) -> Result<(), TrainError> {
+) -> Result<usize, TrainError> {
     let t = cfg.diffusion.timesteps;
     match steps {
-        Some(s) if s == 0 || s > t => Err(TrainError::Usage {
+        None => Ok(cfg.sample_steps()),
+        Some(SamplingSteps::Steps(s)) if s == 0 || s > t => Err(TrainError::Usage {
             flag,
             reason: format!(
-                "{s} sampling steps is out of range: this run's diffusion has {t} timesteps, so the valid range is 1..={t} ({t} = DDPM)"
+                "{s} sampling steps is out of range: this run's diffusion has {t} timesteps, so the valid range is 1..={t}, or ddpm (= {t})"
             ),
         }),
-        _ => Ok(()),
+        Some(s) => Ok(s.count(t)),
     }
 }
 
@@ -224,9 +229,9 @@ pub fn check_options(opts: &EvalOptions) -> Result<(), TrainError> {
 /// Opens the checkpoint to evaluate and checks the options against its config.
 pub fn open_for_eval(opts: &EvalOptions) -> Result<LoadedModel, TrainError> {
     check_options(opts)?;
-    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
+    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.sets, &opts.device)?;
     warn_skipped(&loaded.skipped);
-    check_steps("--sampling", opts.steps, &loaded.config)?;
+    sampling_steps("--steps", opts.steps, &loaded.config)?;
     Ok(loaded)
 }
 
@@ -275,8 +280,9 @@ pub fn evaluate_loaded(
         .unwrap_or_else(|| PathBuf::from(set::FILE));
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
     let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.device)?;
-    let steps = opts.steps.unwrap_or(cfg.sample_steps());
+
     let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
+    let steps = sampling_steps("--steps", opts.steps, cfg)?;
     let frames = cfg.model.sample_per_seq - 1;
     let n = set.clips.len();
     let progress = Progress::new("eval", 0, n as u64, 1);
@@ -380,8 +386,8 @@ pub fn draw_set(
     let what = videos.1.clone();
     let set = EvalSet::build(
         Arc::clone(dataset),
-        cfg.data.sampler,
-        cfg.data.preprocess,
+        cfg.sampler()?,
+        cfg.preprocess(),
         videos,
         samples,
         seed,

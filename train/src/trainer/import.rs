@@ -24,7 +24,7 @@ use super::state::{self, EMA_FILE, MODEL_FILE, OPTIMIZER_FILE, TrainState};
 use crate::diffusion::DiffusionRng;
 use crate::ema::EmaState;
 use crate::model::{AvdcUnet, NamedTensor};
-use crate::optim::{Adam, AdamConfig, AdamParamRecord};
+use crate::optim::{Adam, AdamParamRecord};
 
 /// What an import produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -104,16 +104,11 @@ fn scalar_tensor(
 }
 
 /// Imports `file` as a new run in `out` with config `cfg` (the preset the checkpoint was trained with).
-pub fn import_avdc(
-    file: &Path,
-    mut cfg: RunConfig,
-    out: &Path,
-) -> Result<ImportReport, TrainError> {
+pub fn import_avdc(file: &Path, cfg: RunConfig, out: &Path) -> Result<ImportReport, TrainError> {
     let _lock = RunLock::acquire(out, "avdc-train import-avdc")?;
     if out.join("config.toml").exists() {
         return Err(TrainError::RunExists(out.to_path_buf()));
     }
-    cfg.absolutize();
     let ck = avdc_pickle::torch::load(file).map_err(torch_err(file))?;
     let step = ck
         .root
@@ -129,10 +124,13 @@ pub fn import_avdc(
         .iter()
         .map(|(k, t)| (k.clone(), t.shape.clone()))
         .collect();
-    let model = AvdcUnet::new(&cfg.model, &device, cfg.train.seed)?
+    // The new run's text encoder defines the token width; a checkpoint trained with another is refused by
+    // the strict shape check of the load.
+    let unet = cfg.unet(cfg.text.token_width()?);
+    let model = AvdcUnet::new(&unet, &device, cfg.train.seed)?
         .load_tensors(online.into_iter().collect(), "")
         .map_err(state::StateError::from)?;
-    let ema_model = AvdcUnet::new(&cfg.model, &device, cfg.train.seed)?
+    let ema_model = AvdcUnet::new(&unet, &device, cfg.train.seed)?
         .load_tensors(ema.into_iter().collect(), "")
         .map_err(state::StateError::from)?;
 
@@ -206,13 +204,7 @@ pub fn import_avdc(
             );
         }
     }
-    let mut adam = Adam::new(AdamConfig {
-        lr: cfg.train.lr,
-        beta1: cfg.train.betas[0],
-        beta2: cfg.train.betas[1],
-        eps: cfg.train.eps,
-        max_grad_norm: cfg.train.grad_clip,
-    });
+    let mut adam = Adam::new(cfg.train.optimizer.clone());
     adam.import_state(&model, records, &device)?;
 
     save_config(out, &cfg)?;

@@ -13,6 +13,7 @@ use crate::model::AvdcUnet;
 
 /// Which weights of a checkpoint to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "snake_case")]
 pub enum WeightsChoice {
     /// The EMA weights (`ema.ema_model`, the original's inference weights; default).
@@ -22,15 +23,6 @@ pub enum WeightsChoice {
 }
 
 impl WeightsChoice {
-    /// Parses `ema` / `online`.
-    pub fn parse(s: &str) -> Option<WeightsChoice> {
-        match s {
-            "ema" => Some(WeightsChoice::Ema),
-            "online" => Some(WeightsChoice::Online),
-            _ => None,
-        }
-    }
-
     /// The checkpoint file holding these weights.
     pub fn file(self) -> &'static str {
         match self {
@@ -57,10 +49,13 @@ pub struct LoadedModel {
     pub skipped: Vec<(PathBuf, String)>,
 }
 
-/// Opens `path`: a run folder (newest valid checkpoint) or a checkpoint folder (has `state.json`).
+/// Opens `path`: a run folder (newest valid checkpoint) or a checkpoint folder (has `state.json`). `sets` are
+/// the command line's overrides of the checkpoint's config, limited to what a resume may change (where the
+/// data and the text encoder's files are now, `sample.*`), so a run folder that moved can still be evaluated.
 pub fn open_checkpoint(
     path: &Path,
     weights: WeightsChoice,
+    sets: &[String],
     device: &Device,
 ) -> Result<LoadedModel, TrainError> {
     let ck = if path.join("state.json").is_file() {
@@ -90,8 +85,10 @@ pub fn open_checkpoint(
         .ok_or_else(|| bad("config.toml is missing".into()))?;
     // A saved config: one written before config versions is upgraded to what its code did.
     let text = std::str::from_utf8(cfg_text).map_err(|e| bad(format!("config.toml: {e}")))?;
-    let config = RunConfig::parse_saved(text, &ck.info.path.join("config.toml"))
+    let saved = RunConfig::parse_saved(text, &ck.info.path.join("config.toml"))
         .map_err(|e| bad(e.to_string()))?;
+    let config = saved.with_overrides(sets)?;
+    saved.check_resume(&config, path)?;
     let state: TrainState =
         serde_json::from_value(ck.state.clone()).map_err(|e| bad(format!("state: {e}")))?;
     let bytes = ck
@@ -99,12 +96,10 @@ pub fn open_checkpoint(
         .get(weights.file())
         .ok_or_else(|| bad(format!("{} is missing", weights.file())))?
         .clone();
-    let model = AvdcUnet::new(&config.model, device, config.train.seed)?;
-    let model = state::load_model(
-        model,
-        &bytes,
-        &ck.info.path.join(weights.file()).display().to_string(),
-    )?;
+    let what = ck.info.path.join(weights.file()).display().to_string();
+    let unet = config.unet(state::token_width_of(&bytes, &what)?);
+    let model = AvdcUnet::new(&unet, device, config.train.seed)?;
+    let model = state::load_model(model, &bytes, &what)?;
     Ok(LoadedModel {
         model,
         config,

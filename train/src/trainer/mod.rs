@@ -30,7 +30,7 @@ use std::path::PathBuf;
 pub use config::{RunConfig, RunConfigError};
 pub use denoise::CachedText;
 pub use device::{DeviceError, parse_device};
-pub use run::{ConfigSource, StopReason, TrainOptions, TrainOutcome, train};
+pub use run::{StopReason, TrainOptions, TrainOutcome, train};
 pub use signals::StopFlag;
 
 /// Why training (or evaluation/sampling) failed. Each variant names the run, file, step or key at fault.
@@ -86,10 +86,7 @@ pub enum TrainError {
     /// The loader stopped producing batches (it cycles forever unless configured with epochs).
     #[error("the data loader ended unexpectedly")]
     LoaderEnded,
-    /// The text encoder could not be built.
-    #[error(transparent)]
-    TextSetup(#[from] text::TextSetupError),
-    /// Text encoding failed.
+    /// The text encoder could not be built, or text encoding failed.
     #[error(transparent)]
     Text(#[from] avdc_text::TextError),
     /// Diffusion failed.

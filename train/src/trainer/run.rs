@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use avdc_checkpoints::store::LoadedCheckpoint;
 use avdc_checkpoints::{CheckpointStore, Retention, RunLock};
 use avdc_datasets::loader::{Batch, Cursor, Loader};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -26,20 +27,26 @@ use super::text::build_embedder;
 use super::{TrainError, milestone, step};
 use crate::diffusion::{DiffusionRng, GaussianDiffusion};
 use crate::ema::Ema;
-use crate::model::AvdcUnet;
-use crate::optim::{Adam, AdamConfig};
+use crate::model::{AvdcUnet, UnetConfig};
+use crate::optim::Adam;
 
-/// How a run is started.
+/// How a run is started or continued.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
     /// The run folder.
     pub run: PathBuf,
-    /// The config of a new run (ignored when the run exists: its saved config is used).
-    pub config: Option<ConfigSource>,
-    /// `--set key=value` overrides.
-    pub sets: Vec<String>,
-    /// `--resume`: continue the run (or start it if it does not exist yet).
+    /// The resolved config of a new run (the command line's overrides already applied); ignored when the run
+    /// exists, whose saved config is the base.
+    pub config: Option<RunConfig>,
+    /// `--resume`: continue the run (or start it from `config` if it does not exist yet).
     pub resume: bool,
+    /// The command line's `--set` overrides of the saved config, on a resume (only [`super::RESUMABLE_KEYS`]
+    /// may change).
+    pub resume_sets: Vec<String>,
+    /// `data.path` of this invocation, new run or resume alike (fine-tuning and ablation arms set it).
+    pub data: Option<PathBuf>,
+    /// `train.steps` of this invocation, likewise.
+    pub steps: Option<u64>,
     /// Stop this invocation at this step (the run's own target stays `train.steps`).
     pub max_steps: Option<u64>,
     /// Checkpoint and stop before this much wall time has passed.
@@ -54,13 +61,24 @@ pub struct TrainOptions {
     pub stop: StopFlag,
 }
 
-/// Where a new run's config comes from.
-#[derive(Debug, Clone)]
-pub enum ConfigSource {
-    /// A preset TOML file (`configs/*.toml`); `--set` overrides apply.
-    Preset(PathBuf),
-    /// An already resolved config (fine-tuning builds one); `--set` overrides apply.
-    Resolved(Box<RunConfig>),
+impl TrainOptions {
+    /// Options for `run` with everything else at its default (no config, no resume, CPU).
+    pub fn new(run: PathBuf, device: Device) -> TrainOptions {
+        TrainOptions {
+            run,
+            config: None,
+            resume: false,
+            resume_sets: Vec::new(),
+            data: None,
+            steps: None,
+            max_steps: None,
+            time_budget: None,
+            device,
+            init_weights: None,
+            command: String::new(),
+            stop: StopFlag::never(),
+        }
+    }
 }
 
 /// Why a training invocation returned without error.
@@ -103,27 +121,37 @@ pub struct TrainOutcome {
     pub last_loss: Option<f32>,
 }
 
-/// The resolved config of a run: the saved one (with overrides checked) or a new one from the preset.
+/// The resolved config of a run: the saved one with the resume's overrides (checked against it), or the new
+/// run's; then this invocation's `data` and `steps`. Paths stay as the user wrote them (module docs of
+/// [`super::config`]).
 fn resolve_config(opts: &TrainOptions) -> Result<(RunConfig, bool), TrainError> {
     let saved = opts.run.join("config.toml");
-    if saved.exists() {
+    let existed = saved.exists();
+    let (base, mut cfg) = if existed {
         if !opts.resume {
             return Err(TrainError::RunExists(opts.run.clone()));
         }
         let base = RunConfig::load_saved(&saved, &[])?;
-        let mut new = RunConfig::load_saved(&saved, &opts.sets)?;
-        new.absolutize();
-        base.check_resume(&new, &opts.run)?;
-        Ok((new, true))
+        let new = RunConfig::load_saved(&saved, &opts.resume_sets)?;
+        (Some(base), new)
     } else {
-        let mut c = match &opts.config {
-            None => return Err(TrainError::NoConfig(opts.run.clone())),
-            Some(ConfigSource::Preset(preset)) => RunConfig::load(preset, &opts.sets)?,
-            Some(ConfigSource::Resolved(c)) => c.with_overrides(&opts.sets)?,
-        };
-        c.absolutize();
-        Ok((c, false))
+        let c = opts
+            .config
+            .clone()
+            .ok_or_else(|| TrainError::NoConfig(opts.run.clone()))?;
+        (None, c)
+    };
+    if let Some(d) = &opts.data {
+        cfg.data.path = d.clone();
     }
+    if let Some(s) = opts.steps {
+        cfg.train.steps = s;
+    }
+    cfg.validate()?;
+    if let Some(base) = base {
+        base.check_resume(&cfg, &opts.run)?;
+    }
+    Ok((cfg, existed))
 }
 
 /// Saves the resolved config in the run folder (atomically).
@@ -184,215 +212,109 @@ fn discard_failed_start(run: &Path, created: bool) {
     }
 }
 
+/// The identities a checkpoint records of its inputs, by content: a resume on other videos or another text
+/// encoder is refused, whatever the paths say.
+struct Inputs {
+    /// The text encoder's short id, for messages.
+    text: String,
+    /// The text encoder's full id (weights or recipe, tokenizer, padding, config).
+    text_id: String,
+    /// The training videos' digest.
+    dataset: String,
+}
+
+/// What a run holds between steps: everything a checkpoint saves.
+struct Session {
+    cfg: RunConfig,
+    model: AvdcUnet,
+    ema: Ema<AvdcUnet>,
+    adam: Adam,
+    step: u64,
+    cursor: Cursor,
+    rng: DiffusionRng,
+    /// The newest checkpoint folder.
+    checkpoint: Option<PathBuf>,
+}
+
 fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let (cfg, existed) = resolve_config(opts)?;
-    cfg.validate()?;
     let t0 = Instant::now();
     let device = opts.device.clone();
     let ad = device.clone().autodiff();
-
-    // Data and text.
-    let (dataset, check) = data::open_dataset(
-        &cfg.data.path,
-        Some(&opts.run.join(data::DATASET_CHECKS_FILE)),
-        data::hash_threads(&cfg),
-    )?;
+    let checks = opts.run.join(data::DATASET_CHECKS_FILE);
+    let (dataset, check) =
+        data::open_dataset(&cfg.data.path, Some(&checks), data::hash_threads(&cfg))?;
     let dataset = Arc::new(dataset);
     let (mut embedder, cached) = build_embedder(&cfg.text, &cfg.data.path, &device)?;
-    let text_id = embedder.identity().to_string();
-    let text_full_id = embedder.identity().id.clone();
-    let data_id = dataset.videos_digest();
-
-    // Model, EMA, optimizer, diffusion.
+    let inputs = Inputs {
+        text: embedder.identity().to_string(),
+        text_id: embedder.identity().id.clone(),
+        dataset: dataset.videos_digest(),
+    };
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
-    let mut model = AvdcUnet::new(&cfg.model, &ad, cfg.train.seed)?;
-    let mut adam = Adam::new(AdamConfig {
-        lr: cfg.train.lr,
-        beta1: cfg.train.betas[0],
-        beta2: cfg.train.betas[1],
-        eps: cfg.train.eps,
-        max_grad_norm: cfg.train.grad_clip,
-    });
+    let unet = cfg.unet(embedder.encoder().dim());
     let store = CheckpointStore::open(&opts.run)?;
     store.clean_stale()?;
-    let mut step = 0u64;
-    let mut cursor = Cursor::default();
-    let mut rng = DiffusionRng::new(cfg.train.seed);
-    let mut ema;
-    let mut checkpoint = None;
     let mut log = vec![data::describe_check(&check)];
-    match store.load_latest()? {
-        Some(ck) => {
-            for (p, why) in &ck.skipped {
-                log.push(format!(
-                    "warning: skipped damaged checkpoint {}: {why}",
-                    p.display()
-                ));
-            }
-            let st: TrainState =
-                serde_json::from_value(ck.state.clone()).map_err(|e| TrainError::BadState {
-                    path: ck.info.path.clone(),
-                    reason: e.to_string(),
-                })?;
-            // The checkpoint's own config is the authority: a hand edit of RUN/config.toml that changes a
-            // shape-defining key is refused like a `--set` would be.
-            if let Some(text) = ck.files.get("config.toml") {
-                let bad = |reason: String| TrainError::BadState {
-                    path: ck.info.path.join("config.toml"),
-                    reason,
-                };
-                let table: toml::Table = std::str::from_utf8(text)
-                    .map_err(|e| bad(e.to_string()))?
-                    .parse()
-                    .map_err(|e: toml::de::Error| bad(e.to_string()))?;
-                let saved: RunConfig = avdc_checkpoints::config::from_table(
-                    table,
-                    &ck.info.path.join("config.toml").display().to_string(),
-                )
-                .map_err(|e| bad(e.to_string()))?;
-                saved.check_resume(&cfg, &opts.run)?;
-            }
-            // The loader position and the weights mean what they mean only on the same videos and the same
-            // text features: `data.path` may move (it is resumable), the data may not change.
-            if !st.dataset.is_empty() && st.dataset != data_id {
-                return Err(TrainError::ResumeMismatch {
-                    run: opts.run.clone(),
-                    what: format!(
-                        "data.path {} holds other videos than the run was trained on (videos digest {} here, {} in {}); point data.path at the run's dataset, or fine-tune from this run with avdc-finetune",
-                        cfg.data.path.display(),
-                        short(&data_id),
-                        short(&st.dataset),
-                        ck.info.path.display()
-                    ),
-                });
-            }
-            if !st.text_encoder_id.is_empty() && st.text_encoder_id != text_full_id {
-                return Err(TrainError::ResumeMismatch {
-                    run: opts.run.clone(),
-                    what: format!(
-                        "the text encoder is not the one the run was trained with ({text_id} here, {} in {}): its weights or tokenizer files changed",
-                        st.text_encoder,
-                        ck.info.path.display()
-                    ),
-                });
-            }
-            let file = |name: &str| {
-                ck.files.get(name).ok_or_else(|| TrainError::BadState {
-                    path: ck.info.path.clone(),
-                    reason: format!("{name} is missing"),
-                })
-            };
-            let what = |name: &str| ck.info.path.join(name).display().to_string();
-            model = state::load_model(model, file(MODEL_FILE)?, &what(MODEL_FILE))?;
-            state::load_optimizer(
-                &mut adam,
-                &model,
-                file(OPTIMIZER_FILE)?,
-                &what(OPTIMIZER_FILE),
-                &ad,
-            )?;
-            let ema_model = AvdcUnet::new(&cfg.model, &device, cfg.train.seed)?;
-            let ema_model = state::load_model(ema_model, file(EMA_FILE)?, &what(EMA_FILE))?;
-            ema = Ema::from_parts(ema_model, st.ema, cfg.train.ema.clone());
-            step = st.step;
-            cursor = st.cursor;
-            rng = DiffusionRng::from_state(st.rng);
-            checkpoint = Some(ck.info.path.clone());
-            log.push(format!("resumed {} at step {step}", opts.run.display()));
-        }
+    let mut s = match store.load_latest()? {
+        Some(ck) => resume(ck, cfg, &unet, &inputs, opts, &mut log)?,
         None => {
+            let mut model = AvdcUnet::new(&unet, &ad, cfg.train.seed)?;
             if let Some(bytes) = &opts.init_weights {
                 model = state::load_model(model, bytes, "initial weights")?;
             }
-            ema = Ema::new(&model, cfg.train.ema.clone());
             log.push(format!(
-                "{} run {} ({} videos, text encoder: {text_id}{})",
+                "{} run {} ({} videos, text encoder: {}{})",
                 if existed { "restarted" } else { "started" },
                 opts.run.display(),
                 dataset.len(),
+                inputs.text,
                 if cached { ", cached embeddings" } else { "" }
             ));
+            Session {
+                ema: Ema::new(&model, cfg.train.ema.clone()),
+                adam: Adam::new(cfg.train.optimizer.clone()),
+                step: 0,
+                cursor: Cursor::default(),
+                rng: DiffusionRng::new(cfg.train.seed),
+                checkpoint: None,
+                model,
+                cfg,
+            }
         }
-    }
+    };
     // The loader is built before anything is written: a dataset with no training videos is refused here.
-    let mut loader: Loader = data::train_loader(Arc::clone(&dataset), &cfg, cursor)?;
+    let mut loader = data::train_loader(Arc::clone(&dataset), &s.cfg, s.cursor)?;
     // Written only now that data, text encoder, model, checkpoint and loader all loaded: a first start that
     // fails on a bad path leaves no config behind to block the corrected retry.
-    save_config(&opts.run, &cfg)?;
-    let mut metrics =
-        Metrics::open(&opts.run.join("metrics.csv"), step).map_err(|source| TrainError::Io {
-            path: opts.run.join("metrics.csv"),
-            source,
-        })?;
-
-    let target = cfg.train.steps;
+    save_config(&opts.run, &s.cfg)?;
+    let metrics_path = opts.run.join("metrics.csv");
+    let mut metrics = Metrics::open(&metrics_path, s.step).map_err(|source| TrainError::Io {
+        path: metrics_path.clone(),
+        source,
+    })?;
+    let target = s.cfg.train.steps;
     let stop_at = opts.max_steps.map_or(target, |m| m.min(target));
-    let started_at = step;
-    let progress = Progress::new("train", step, target, cfg.train.log_every);
+    let started_at = s.step;
+    let progress = Progress::new("train", s.step, target, s.cfg.train.log_every);
     for line in &log {
         progress.println(line);
     }
-    let save = |step: u64,
-                model: &AvdcUnet,
-                ema: &Ema<AvdcUnet>,
-                adam: &Adam,
-                cursor: Cursor,
-                rng: &DiffusionRng|
-     -> Result<PathBuf, TrainError> {
-        let st = TrainState {
-            step,
-            cursor,
-            rng: rng.state(),
-            ema: ema.state(),
-            config_hash: cfg.hash(),
-            text_encoder: text_id.clone(),
-            text_encoder_id: text_full_id.clone(),
-            dataset: data_id.clone(),
-            versions: state::versions(),
-        };
-        let files = [
-            (MODEL_FILE, state::model_bytes(model)?),
-            (EMA_FILE, state::model_bytes(ema.model())?),
-            (OPTIMIZER_FILE, state::optimizer_bytes(adam)?),
-            ("config.toml", cfg.to_toml()?.into_bytes()),
-        ];
-        let refs: Vec<(&str, &[u8])> = files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
-        let state_json = serde_json::to_value(&st).map_err(|e| TrainError::BadState {
-            path: opts.run.clone(),
-            reason: e.to_string(),
-        })?;
-        let info = store.save(step, &refs, &state_json)?;
-        store.retain(Retention {
-            keep_last: cfg.train.keep_last,
-            keep_every: cfg.train.keep_every,
-        })?;
-        Ok(info.path)
-    };
-
-    if step >= target && checkpoint.is_some() {
+    if s.step >= target && s.checkpoint.is_some() {
         progress.finish();
         return Ok(TrainOutcome {
-            step,
+            step: s.step,
             started_at,
             reason: StopReason::Finished,
-            checkpoint,
+            checkpoint: s.checkpoint,
             last_loss: None,
         });
     }
-
-    let mut step_secs: Option<f64> = None;
-    // Before the first save is timed, assume 400 MB/s for model + EMA + two Adam moments (f32).
-    let param_bytes: usize = model
-        .param_infos()
-        .iter()
-        .map(|p| p.shape.iter().product::<usize>() * 4)
-        .sum();
-    let mut save_secs = (4 * param_bytes) as f64 / 400e6;
-    let mut milestone_secs = 0.0f64;
+    let mut timing = Timing::new(&s.model);
     let mut last_loss = None;
     let reason = loop {
-        if step >= stop_at {
-            break if step >= target {
+        if s.step >= stop_at {
+            break if s.step >= target {
                 StopReason::Finished
             } else {
                 StopReason::MaxSteps
@@ -401,120 +323,297 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         if opts.stop.is_set() {
             break StopReason::Signal;
         }
-        if let Some(budget) = opts.time_budget {
-            // Room for the next step (unknown before the first: then only the final save is budgeted), its
-            // milestone if one is due, and the final checkpoint, with a margin.
-            let next = step + 1;
-            let milestone_due =
-                cfg.train.sample_every > 0 && next.is_multiple_of(cfg.train.sample_every);
-            let need = t0.elapsed().as_secs_f64()
-                + step_secs.map_or(0.0, |s| 1.5 * s)
-                + if milestone_due { milestone_secs } else { 0.0 }
-                + 2.0 * save_secs
-                + 1.0;
-            if need > budget.as_secs_f64() {
-                break StopReason::TimeBudget;
-            }
+        if let Some(budget) = opts.time_budget
+            && !timing.room_for_step(&s.cfg, s.step + 1, t0.elapsed(), budget)
+        {
+            break StopReason::TimeBudget;
         }
         let ts = Instant::now();
-        let mut loss_value = 0.0f32;
-        let mut grads = Vec::with_capacity(cfg.train.grad_accum);
-        let mut samples = 0usize;
-        for _ in 0..cfg.train.grad_accum {
-            let batch: Batch = loader.next().ok_or(TrainError::LoaderEnded)??;
-            cursor = batch.next;
-            samples += batch.len();
-            let tokens = embedder.embed_tensor(&batch.tasks, &ad)?;
-            let x = tensor4(batch.x, batch.x_shape, &ad);
-            let xc = tensor4(batch.x_cond, batch.x_cond_shape, &ad);
-            let part = step::loss_and_grads(
-                &model,
-                &diffusion,
-                x,
-                xc,
-                tokens,
-                &mut rng,
-                cfg.train.grad_accum,
-            )?;
-            loss_value += part.loss;
-            grads.push(part.grads);
+        let row;
+        (s, row) = s.train_step(&mut loader, &mut embedder, &diffusion, &ad)?;
+        timing.stepped(ts.elapsed().as_secs_f64());
+        last_loss = Some(row.loss);
+        metrics.append(&row).map_err(|source| TrainError::Io {
+            path: metrics_path.clone(),
+            source,
+        })?;
+        progress.update(s.step, &format!("loss {:.4}", row.loss));
+        if s.step.is_multiple_of(s.cfg.train.save_every) || s.step == target {
+            let t = Instant::now();
+            s.save(&store, &inputs, opts)?;
+            timing.saved(t.elapsed().as_secs_f64());
         }
-        if grads.is_empty() {
-            return Err(TrainError::LoaderEnded);
-        }
-        // The micro-batches' gradients, summed in order (gradient accumulation).
-        let grads = crate::parallel::sum_grads(&model, grads);
-        if !loss_value.is_finite() {
-            return Err(TrainError::NonFinite {
-                step: step + 1,
-                value: loss_value,
-                last_checkpoint: checkpoint.clone(),
-            });
-        }
-        let (updated, report) = adam.clip_and_step(model, grads)?;
-        model = updated;
-        step += 1;
-        ema.update(&model)?;
-        let secs = ts.elapsed().as_secs_f64();
-        step_secs = Some(step_secs.map_or(secs, |s| 0.8 * s + 0.2 * secs));
-        last_loss = Some(loss_value);
-        metrics
-            .append(&Row {
-                step,
-                loss: loss_value,
-                grad_norm: report.total_norm,
-                lr: cfg.train.lr,
-                samples_per_s: samples as f64 / secs.max(1e-9),
-                seconds: secs,
-                samples,
-            })
-            .map_err(|source| TrainError::Io {
-                path: metrics.path().to_path_buf(),
-                source,
-            })?;
-        progress.update(step, &format!("loss {loss_value:.4}"));
-        if step.is_multiple_of(cfg.train.save_every) || step == target {
-            let s0 = Instant::now();
-            checkpoint = Some(save(step, &model, &ema, &adam, cursor, &rng)?);
-            save_secs = save_secs.max(s0.elapsed().as_secs_f64());
-        }
-        let sample_now = (cfg.train.sample_every > 0
-            && step.is_multiple_of(cfg.train.sample_every))
-            || step == target;
-        if sample_now {
-            let m0 = Instant::now();
+        let every = s.cfg.train.sample_every;
+        if (every > 0 && s.step.is_multiple_of(every)) || s.step == target {
+            let t = Instant::now();
             let written = milestone::write_milestone(
                 &opts.run,
-                &cfg,
+                &s.cfg,
                 Arc::clone(&dataset),
-                ema.model(),
+                s.ema.model(),
                 &diffusion,
                 &mut embedder,
                 &device,
-                step,
+                s.step,
             )?;
-            milestone_secs = milestone_secs.max(m0.elapsed().as_secs_f64());
+            timing.sampled(t.elapsed().as_secs_f64());
             if let Some(p) = written {
-                progress.println(&format!("step {step}: samples {}", p.display()));
+                progress.println(&format!("step {}: samples {}", s.step, p.display()));
             }
         }
     };
     // Always leave a checkpoint of the step reached (also of step 0 for a run stopped before its first step,
     // so that the untrained model can be evaluated).
-    if checkpoint
-        .as_ref()
-        .is_none_or(|p| !p.ends_with(avdc_checkpoints::store::step_dir_name(step)))
-    {
-        checkpoint = Some(save(step, &model, &ema, &adam, cursor, &rng)?);
+    let step_dir = avdc_checkpoints::store::step_dir_name(s.step);
+    if s.checkpoint.as_ref().is_none_or(|p| !p.ends_with(step_dir)) {
+        s.save(&store, &inputs, opts)?;
     }
     progress.finish();
     Ok(TrainOutcome {
-        step,
+        step: s.step,
         started_at,
         reason,
-        checkpoint,
+        checkpoint: s.checkpoint,
         last_loss,
     })
+}
+
+/// Restores a run from its newest valid checkpoint, after checking that the checkpoint's config, videos and
+/// text encoder are the ones `cfg` and `inputs` describe.
+fn resume(
+    ck: LoadedCheckpoint,
+    cfg: RunConfig,
+    unet: &UnetConfig,
+    inputs: &Inputs,
+    opts: &TrainOptions,
+    log: &mut Vec<String>,
+) -> Result<Session, TrainError> {
+    for (p, why) in &ck.skipped {
+        log.push(format!(
+            "warning: skipped damaged checkpoint {}: {why}",
+            p.display()
+        ));
+    }
+    let bad = |reason: String| TrainError::BadState {
+        path: ck.info.path.clone(),
+        reason,
+    };
+    let st: TrainState =
+        serde_json::from_value(ck.state.clone()).map_err(|e| bad(e.to_string()))?;
+    // The checkpoint's own config is the authority: a hand edit of RUN/config.toml that changes a
+    // shape-defining key is refused like a `--set` would be.
+    if let Some(text) = ck.files.get("config.toml") {
+        let what = ck.info.path.join("config.toml");
+        let text = std::str::from_utf8(text).map_err(|e| bad(format!("config.toml: {e}")))?;
+        RunConfig::parse_saved(text, &what)?.check_resume(&cfg, &opts.run)?;
+    }
+    // The loader position and the weights mean what they mean only on the same videos and the same text
+    // features: the paths may move (they are resumable), the contents may not change.
+    let mismatch = |what: String| TrainError::ResumeMismatch {
+        run: opts.run.clone(),
+        what,
+    };
+    if !st.dataset.is_empty() && st.dataset != inputs.dataset {
+        return Err(mismatch(format!(
+            "data.path {} holds other videos than the run was trained on (videos digest {} here, {} in {}); point data.path at the run's dataset, or fine-tune from this run with avdc-finetune",
+            cfg.data.path.display(),
+            short(&inputs.dataset),
+            short(&st.dataset),
+            ck.info.path.display()
+        )));
+    }
+    if !st.text_encoder_id.is_empty() && st.text_encoder_id != inputs.text_id {
+        return Err(mismatch(format!(
+            "the text encoder is not the one the run was trained with ({} here, {} in {}): the contents of text.tokenizer, text.weights or text.config ({}) changed",
+            inputs.text,
+            st.text_encoder,
+            ck.info.path.display(),
+            cfg.text.tokenizer().display()
+        )));
+    }
+    let file = |name: &str| {
+        ck.files
+            .get(name)
+            .ok_or_else(|| bad(format!("{name} is missing")))
+    };
+    let what = |name: &str| ck.info.path.join(name).display().to_string();
+    let ad = opts.device.clone().autodiff();
+    let model = AvdcUnet::new(unet, &ad, cfg.train.seed)?;
+    let model = state::load_model(model, file(MODEL_FILE)?, &what(MODEL_FILE))?;
+    let mut adam = Adam::new(cfg.train.optimizer.clone());
+    state::load_optimizer(
+        &mut adam,
+        &model,
+        file(OPTIMIZER_FILE)?,
+        &what(OPTIMIZER_FILE),
+        &ad,
+    )?;
+    let ema_model = AvdcUnet::new(unet, &opts.device, cfg.train.seed)?;
+    let ema_model = state::load_model(ema_model, file(EMA_FILE)?, &what(EMA_FILE))?;
+    log.push(format!(
+        "resumed {} at step {}",
+        opts.run.display(),
+        st.step
+    ));
+    Ok(Session {
+        ema: Ema::from_parts(ema_model, st.ema, cfg.train.ema.clone()),
+        model,
+        adam,
+        step: st.step,
+        cursor: st.cursor,
+        rng: DiffusionRng::from_state(st.rng),
+        checkpoint: Some(ck.info.path.clone()),
+        cfg,
+    })
+}
+
+impl Session {
+    /// One optimizer step: `train.grad_accum` micro-batches, their gradients summed in order, one clipped
+    /// Adam step and one EMA update. Returns the session after it (by value: the model moves through the
+    /// optimizer, so its weights can be updated in place) and the metrics row.
+    fn train_step(
+        mut self,
+        loader: &mut Loader,
+        embedder: &mut avdc_text::TextEmbedder,
+        diffusion: &GaussianDiffusion,
+        ad: &Device,
+    ) -> Result<(Session, Row), TrainError> {
+        let ts = Instant::now();
+        let accum = self.cfg.train.grad_accum;
+        let mut loss = 0.0f32;
+        let mut grads = Vec::with_capacity(accum);
+        let mut samples = 0usize;
+        for _ in 0..accum {
+            let batch: Batch = loader.next().ok_or(TrainError::LoaderEnded)??;
+            self.cursor = batch.next;
+            samples += batch.len();
+            let tokens = embedder.embed_tensor(&batch.tasks, ad)?;
+            let x = tensor4(batch.x, batch.x_shape, ad);
+            let xc = tensor4(batch.x_cond, batch.x_cond_shape, ad);
+            let part =
+                step::loss_and_grads(&self.model, diffusion, x, xc, tokens, &mut self.rng, accum)?;
+            loss += part.loss;
+            grads.push(part.grads);
+        }
+        let grads = crate::parallel::sum_grads(&self.model, grads);
+        if !loss.is_finite() {
+            return Err(TrainError::NonFinite {
+                step: self.step + 1,
+                value: loss,
+                last_checkpoint: self.checkpoint.clone(),
+            });
+        }
+        let (updated, report) = self.adam.clip_and_step(self.model, grads)?;
+        self.model = updated;
+        self.step += 1;
+        self.ema.update(&self.model)?;
+        let secs = ts.elapsed().as_secs_f64();
+        let row = Row {
+            step: self.step,
+            loss,
+            grad_norm: report.total_norm,
+            lr: self.cfg.train.optimizer.lr,
+            samples_per_s: samples as f64 / secs.max(1e-9),
+            seconds: secs,
+            samples,
+        };
+        Ok((self, row))
+    }
+
+    /// Writes a checkpoint of the current step and applies the retention rule.
+    fn save(
+        &mut self,
+        store: &CheckpointStore,
+        inputs: &Inputs,
+        opts: &TrainOptions,
+    ) -> Result<(), TrainError> {
+        let st = TrainState {
+            step: self.step,
+            cursor: self.cursor,
+            rng: self.rng.state(),
+            ema: self.ema.state(),
+            config_hash: self.cfg.hash(),
+            text_encoder: inputs.text.clone(),
+            text_encoder_id: inputs.text_id.clone(),
+            dataset: inputs.dataset.clone(),
+            versions: state::versions(),
+        };
+        let files = [
+            (MODEL_FILE, state::model_bytes(&self.model)?),
+            (EMA_FILE, state::model_bytes(self.ema.model())?),
+            (OPTIMIZER_FILE, state::optimizer_bytes(&self.adam)?),
+            ("config.toml", self.cfg.to_toml()?.into_bytes()),
+        ];
+        let refs: Vec<(&str, &[u8])> = files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+        let state_json = serde_json::to_value(&st).map_err(|e| TrainError::BadState {
+            path: opts.run.clone(),
+            reason: e.to_string(),
+        })?;
+        let info = store.save(self.step, &refs, &state_json)?;
+        store.retain(Retention {
+            keep_last: self.cfg.train.keep_last,
+            keep_every: self.cfg.train.keep_every,
+        })?;
+        self.checkpoint = Some(info.path);
+        Ok(())
+    }
+}
+
+/// What the time budget needs to know: how long a step, a save and a milestone take.
+struct Timing {
+    /// Smoothed step time (unknown before the first step).
+    step: Option<f64>,
+    /// The longest save so far.
+    save: f64,
+    /// The longest milestone so far.
+    milestone: f64,
+}
+
+impl Timing {
+    fn new(model: &AvdcUnet) -> Timing {
+        // Before the first save is timed, assume 400 MB/s for model + EMA + two Adam moments (f32).
+        let param_bytes: usize = model
+            .param_infos()
+            .iter()
+            .map(|p| p.shape.iter().product::<usize>() * 4)
+            .sum();
+        Timing {
+            step: None,
+            save: (4 * param_bytes) as f64 / 400e6,
+            milestone: 0.0,
+        }
+    }
+
+    fn stepped(&mut self, secs: f64) {
+        self.step = Some(self.step.map_or(secs, |s| 0.8 * s + 0.2 * secs));
+    }
+
+    fn saved(&mut self, secs: f64) {
+        self.save = self.save.max(secs);
+    }
+
+    fn sampled(&mut self, secs: f64) {
+        self.milestone = self.milestone.max(secs);
+    }
+
+    /// Whether step `next`, its milestone if one is due, and the final checkpoint fit in what is left of
+    /// `budget`, with a margin (before the first step only the final save is budgeted).
+    fn room_for_step(
+        &self,
+        cfg: &RunConfig,
+        next: u64,
+        elapsed: Duration,
+        budget: Duration,
+    ) -> bool {
+        let every = cfg.train.sample_every;
+        let milestone_due = every > 0 && next.is_multiple_of(every);
+        let need = elapsed.as_secs_f64()
+            + self.step.map_or(0.0, |s| 1.5 * s)
+            + if milestone_due { self.milestone } else { 0.0 }
+            + 2.0 * self.save
+            + 1.0;
+        need <= budget.as_secs_f64()
+    }
 }
 
 /// The first 16 hex digits of a digest, for messages.

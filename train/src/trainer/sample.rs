@@ -15,6 +15,7 @@ use avdc_datasets::transform::{RgbView, preprocess_image};
 use burn::tensor::Device;
 
 use super::TrainError;
+use super::config::SamplingSteps;
 use super::generate::generate;
 use super::load::{WeightsChoice, open_checkpoint};
 use super::milestone::with_cond;
@@ -38,8 +39,10 @@ pub struct SampleOptions {
     /// The ground-truth clip: a folder of its frames (PNG/JPEG, in name order), `T` of them (the first is the
     /// conditioning frame) or `T − 1` (the frames after `image`); drawn as the top row.
     pub truth: Option<PathBuf>,
-    /// Sampling steps (default: the run's `sample.steps`, else its `diffusion.sampling_timesteps`).
-    pub steps: Option<usize>,
+    /// Sampling steps (default: the run's `sample.steps`; `ddpm` is the run's own `diffusion.timesteps`).
+    pub steps: Option<SamplingSteps>,
+    /// The command line's overrides of the run's saved config (what a resume may change: paths, `sample.*`).
+    pub sets: Vec<String>,
     /// Guidance weight (default: the run's `sample.guidance`).
     pub guidance: Option<f64>,
     /// EMA or online weights.
@@ -135,7 +138,7 @@ fn truth_frames(
             })?
             .to_rgb8();
         let (px, s) =
-            preprocess_image(&cfg.data.preprocess, RgbView::of_image(&img)).map_err(|e| {
+            preprocess_image(&cfg.preprocess(), RgbView::of_image(&img)).map_err(|e| {
                 TrainError::Io {
                     path: f.clone(),
                     source: std::io::Error::other(e),
@@ -187,10 +190,10 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         });
     }
     super::eval::check_guidance(opts.guidance)?;
-    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.device)?;
+    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.sets, &opts.device)?;
     super::eval::warn_skipped(&loaded.skipped);
     let cfg = &loaded.config;
-    super::eval::check_steps("--steps", opts.steps, cfg)?;
+    let steps = super::eval::sampling_steps("--steps", opts.steps, cfg)?;
     let img = image::open(&opts.image)
         .map_err(|e| TrainError::Io {
             path: opts.image.clone(),
@@ -198,11 +201,10 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         })?
         .to_rgb8();
     let view = RgbView::of_image(&img);
-    let (cond, size) =
-        preprocess_image(&cfg.data.preprocess, view).map_err(|e| TrainError::Io {
-            path: opts.image.clone(),
-            source: std::io::Error::other(e),
-        })?;
+    let (cond, size) = preprocess_image(&cfg.preprocess(), view).map_err(|e| TrainError::Io {
+        path: opts.image.clone(),
+        source: std::io::Error::other(e),
+    })?;
     let (oh, ow) = (size.height as usize, size.width as usize);
     let frames = cfg.model.sample_per_seq - 1;
     let mut rows = Vec::new();
@@ -231,7 +233,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
     }
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
     let (mut embedder, _) = build_embedder(&cfg.text, &cfg.data.path, &opts.device)?;
-    let steps = opts.steps.unwrap_or(cfg.sample_steps());
+
     let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
     let seeds: Vec<u64> = (0..opts.n as u64)
         .map(|i| opts.seed.wrapping_add(i))

@@ -113,6 +113,32 @@ pub fn model_tensors(bytes: &[u8], what: &str) -> Result<HashMap<String, NamedTe
         .collect()
 }
 
+/// The text-token width a weights file was trained with: the input width of `task_attnpool.1` (the Linear
+/// from the pooled text tokens to the time embedding). The checkpoint is the authority for the shapes, so a
+/// model opened for evaluation or sampling needs no text-encoder files to be built.
+pub fn token_width_of(bytes: &[u8], what: &str) -> Result<usize, StateError> {
+    const NAME: &str = "task_attnpool.1.weight";
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| {
+        avdc_checkpoints::TensorError::Format {
+            path: what.to_string(),
+            reason: e.to_string(),
+        }
+    })?;
+    let shape = meta
+        .tensors()
+        .into_iter()
+        .find(|(name, _)| name == NAME || name.ends_with(&format!(".{NAME}")))
+        .map(|(_, info)| info.shape.clone());
+    match shape.as_deref() {
+        Some([_, width]) => Ok(*width),
+        _ => Err(StateError::Content {
+            file: what.to_string(),
+            name: NAME.into(),
+            reason: "is missing or not a matrix".into(),
+        }),
+    }
+}
+
 /// Loads weights saved by [`model_bytes`] into `model` (strict: every name and shape must match).
 pub fn load_model(model: AvdcUnet, bytes: &[u8], what: &str) -> Result<AvdcUnet, StateError> {
     Ok(model.load_tensors(model_tensors(bytes, what)?, "")?)

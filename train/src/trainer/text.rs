@@ -9,62 +9,39 @@ use std::path::Path;
 use avdc_text::{ClipTextConfig, FrozenTextEncoder, TextEmbedder};
 use burn::tensor::Device;
 
-use super::config::{EncoderChoice, TextConfig};
-
-/// The text encoder could not be built.
-#[derive(Debug, thiserror::Error)]
-pub enum TextSetupError {
-    /// A pretrained encoder needs its weights and config.json.
-    #[error(
-        "text.encoder = {encoder}: set text.weights (model.safetensors) and text.config (config.json)"
-    )]
-    MissingFiles {
-        /// `clip` or `t5`.
-        encoder: &'static str,
-    },
-    /// The text crate failed (names the file).
-    #[error(transparent)]
-    Text(#[from] avdc_text::TextError),
-}
+use super::config::TextConfig;
 
 /// Builds the encoder of `cfg` on `device` (inference only).
-pub fn build_encoder(
-    cfg: &TextConfig,
-    device: &Device,
-) -> Result<FrozenTextEncoder, TextSetupError> {
-    match cfg.encoder {
-        EncoderChoice::Clip => {
-            let (Some(w), Some(c)) = (&cfg.weights, &cfg.config) else {
-                return Err(TextSetupError::MissingFiles { encoder: "clip" });
-            };
-            Ok(FrozenTextEncoder::clip_pretrained(
-                w,
-                c,
-                &cfg.tokenizer,
-                device,
-            )?)
-        }
-        EncoderChoice::T5 => {
-            let (Some(w), Some(c)) = (&cfg.weights, &cfg.config) else {
-                return Err(TextSetupError::MissingFiles { encoder: "t5" });
-            };
-            Ok(FrozenTextEncoder::t5_pretrained(
-                w,
-                c,
-                &cfg.tokenizer,
-                avdc_text::TokenizerOptions::t5(),
-                device,
-            )?)
-        }
-        EncoderChoice::RandomClip => {
-            let c = ClipTextConfig::small(cfg.random_width, cfg.random_layers, cfg.random_heads);
-            Ok(FrozenTextEncoder::clip_random(
-                c,
-                cfg.random_seed,
-                &cfg.tokenizer,
-                device,
-            )?)
-        }
+pub fn build_encoder(cfg: &TextConfig, device: &Device) -> avdc_text::Result<FrozenTextEncoder> {
+    match cfg {
+        TextConfig::Clip {
+            tokenizer,
+            weights,
+            config,
+        } => FrozenTextEncoder::clip_pretrained(weights, config, tokenizer, device),
+        TextConfig::T5 {
+            tokenizer,
+            weights,
+            config,
+        } => FrozenTextEncoder::t5_pretrained(
+            weights,
+            config,
+            tokenizer,
+            avdc_text::TokenizerOptions::t5(),
+            device,
+        ),
+        TextConfig::RandomClip {
+            tokenizer,
+            width,
+            layers,
+            heads,
+            seed,
+        } => FrozenTextEncoder::clip_random(
+            ClipTextConfig::small(*width, *layers, *heads),
+            *seed,
+            tokenizer,
+            device,
+        ),
     }
 }
 
@@ -74,7 +51,7 @@ pub fn build_embedder(
     cfg: &TextConfig,
     dataset_dir: &Path,
     device: &Device,
-) -> Result<(TextEmbedder, bool), TextSetupError> {
+) -> avdc_text::Result<(TextEmbedder, bool)> {
     let encoder = build_encoder(cfg, device)?;
-    Ok(TextEmbedder::for_dataset(encoder, dataset_dir)?)
+    TextEmbedder::for_dataset(encoder, dataset_dir)
 }

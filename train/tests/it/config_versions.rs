@@ -1,26 +1,28 @@
 //! Config versions: a run folder written before `version` existed (`testdata/runs/v0-tiny`, made by that
-//! code) reads as version 1 with the short last batch its loader had, presets read as the current version
-//! with full batches, a newer version is refused, and the old run's loader continues from its saved cursor
-//! with the batch sizes the old code gave.
+//! code) reads as the current version with the short last batch its loader had and its keys moved to where
+//! each fact now lives, presets read as the current version with full batches, a newer version is refused,
+//! and the old run's loader continues from its saved cursor with the batch sizes the old code gave.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use avdc_datasets::Dataset;
 use avdc_datasets::loader::{Cursor, LastBatch};
+use avdc_datasets::sampler::SamplerKind;
+use avdc_train::trainer::config::{SamplingSteps, TextConfig, table};
 use avdc_train::trainer::{RunConfig, RunConfigError, data};
 
 fn fixture(rel: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../testdata/runs/v0-tiny")
+    let p = avdc_testdata::repo_root()
+        .join("testdata/runs/v0-tiny")
         .join(rel);
     assert!(p.exists(), "fixture missing: {}", p.display());
     p
 }
 
 fn preset(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../configs")
+    avdc_testdata::repo_root()
+        .join("configs")
         .join(format!("{name}.toml"))
 }
 
@@ -35,14 +37,41 @@ fn saved_state() -> serde_json::Value {
 }
 
 #[test]
-fn a_saved_config_without_version_is_version_0_upgraded_to_the_short_last_batch() {
+fn a_saved_config_without_version_is_version_0_upgraded_to_todays_keys() {
     for rel in [RUN_CONFIG, &format!("{CHECKPOINT}/config.toml")] {
         let text = std::fs::read_to_string(fixture(rel)).unwrap();
         assert!(!text.contains("version"), "{rel} is the old code's file");
         let c = RunConfig::load_saved(&fixture(rel), &[]).unwrap();
         assert_eq!(c.version, RunConfig::VERSION, "{rel}");
-        assert_eq!(RunConfig::VERSION, 1);
+        assert_eq!(RunConfig::VERSION, 2);
+        // 0 -> 1: the old loader's short last batch.
         assert_eq!(c.data.last_batch, LastBatch::Short, "{rel}");
+        // 1 -> 2: each fact where it lives now, with the file's values.
+        assert_eq!(c.data.sampler, SamplerKind::Adaptive {});
+        assert_eq!(c.sampler().unwrap().frames(), 8, "model.sample_per_seq");
+        assert_eq!(c.preprocess().resize.unwrap().width, 32, "model.image_size");
+        assert_eq!(
+            c.sample.steps,
+            SamplingSteps::Steps(10),
+            "diffusion.sampling_timesteps"
+        );
+        assert_eq!(c.train.optimizer.lr, 3e-4);
+        assert_eq!(c.train.optimizer.max_grad_norm, Some(1.0));
+        match &c.text {
+            TextConfig::RandomClip {
+                width,
+                layers,
+                heads,
+                seed,
+                ..
+            } => assert_eq!((*width, *layers, *heads, *seed), (32, 1, 2, 0)),
+            other => panic!("{rel}: {other:?}"),
+        }
+        assert_eq!(
+            c.text.token_width().unwrap(),
+            32,
+            "was model.task_token_channels"
+        );
         // Everything else is what the file says.
         assert_eq!(c.train.batch_size, 2);
         assert_eq!(c.data.holdout_every, 4);
@@ -51,7 +80,7 @@ fn a_saved_config_without_version_is_version_0_upgraded_to_the_short_last_batch(
         assert_eq!(RunConfig::parse_saved(&text, &fixture(rel)).unwrap(), c);
         // Saved again, it says its version first and keeps the short last batch.
         let out = c.to_toml().unwrap();
-        assert!(out.starts_with("version = 1\n"), "{out}");
+        assert!(out.starts_with("version = 2\n"), "{out}");
         assert!(out.contains("last_batch = \"short\""), "{out}");
         let tmp = tempfile::tempdir().unwrap();
         let again = tmp.path().join("config.toml");
@@ -72,24 +101,20 @@ fn a_saved_config_without_version_is_version_0_upgraded_to_the_short_last_batch(
     base.check_resume(&longer, &run).unwrap();
 }
 
-/// The trainer also compares the checkpoint's own `config.toml`, deserialised as it is (no upgrade: version 0,
-/// the loader default), with the run's upgraded config: the two mean the same run and the resume goes on.
+/// The trainer compares the checkpoint's own `config.toml`, upgraded the same way, with the run's: the two
+/// mean the same run and the resume goes on. The old checkpoint's `config_hash` is the old code's hash of the
+/// file as it is; the upgraded config (what new checkpoints of the run record) hashes differently, which is why
+/// nothing compares hashes across a resume.
 #[test]
-fn an_old_checkpoints_config_read_as_it_is_matches_the_upgraded_run_config() {
-    let text = std::fs::read_to_string(fixture(&format!("{CHECKPOINT}/config.toml"))).unwrap();
-    let table: toml::Table = text.parse().unwrap();
-    let raw: RunConfig = avdc_checkpoints::config::from_table(table, "checkpoint").unwrap();
-    assert_eq!((raw.version, raw.data.last_batch), (0, LastBatch::Carry));
+fn an_old_checkpoints_config_matches_the_upgraded_run_config() {
+    let path = fixture(&format!("{CHECKPOINT}/config.toml"));
+    let text = std::fs::read_to_string(&path).unwrap();
+    let saved = RunConfig::parse_saved(&text, &path).unwrap();
     let run = fixture("run");
     let cfg = RunConfig::load_saved(&fixture(RUN_CONFIG), &[]).unwrap();
-    raw.check_resume(&cfg, &run).unwrap();
-    // The old checkpoint's `config_hash` is the old code's hash of the config it saved: this config without
-    // the keys version 1 added. The upgraded config (what new checkpoints of the run record) hashes
-    // differently, which is why nothing compares hashes across a resume; `check_resume` compares the configs.
-    let mut old = serde_json::to_value(&raw).unwrap();
-    old.as_object_mut().unwrap().remove("version");
-    old["data"].as_object_mut().unwrap().remove("last_batch");
-    let old_hash = avdc_checkpoints::config::hash(&old);
+    saved.check_resume(&cfg, &run).unwrap();
+    let raw = table::parse_table(&text, "checkpoint").unwrap();
+    let old_hash = table::hash(&raw);
     assert_eq!(
         saved_state()["config_hash"].as_str(),
         Some(old_hash.as_str())
@@ -105,10 +130,16 @@ fn presets_without_version_are_the_current_version_with_full_batches() {
         let c = RunConfig::load(&p, &[]).unwrap();
         assert_eq!(c.version, RunConfig::VERSION, "{name}");
         assert_eq!(c.data.last_batch, LastBatch::Carry, "{name}");
-        assert_eq!(data::loader_config(&c).last_batch, LastBatch::Carry);
+        assert_eq!(
+            data::loader_config(&c).unwrap().last_batch,
+            LastBatch::Carry
+        );
     }
     let short = RunConfig::load(&preset("tiny-cpu"), &["data.last_batch=short".into()]).unwrap();
-    assert_eq!(data::loader_config(&short).last_batch, LastBatch::Short);
+    assert_eq!(
+        data::loader_config(&short).unwrap().last_batch,
+        LastBatch::Short
+    );
     let e = RunConfig::load(&preset("tiny-cpu"), &["data.last_batch=partial".into()])
         .unwrap_err()
         .to_string();
@@ -119,7 +150,7 @@ fn presets_without_version_are_the_current_version_with_full_batches() {
     let text = std::fs::read_to_string(preset("tiny-cpu")).unwrap();
     std::fs::write(&v0, format!("version = 0\n{text}")).unwrap();
     let c = RunConfig::load(&v0, &[]).unwrap();
-    assert_eq!((c.version, c.data.last_batch), (1, LastBatch::Short));
+    assert_eq!((c.version, c.data.last_batch), (2, LastBatch::Short));
 }
 
 #[test]
@@ -138,7 +169,7 @@ fn a_newer_version_is_refused_naming_the_file_and_both_versions() {
                 e,
                 RunConfigError::FutureVersion {
                     found: 7,
-                    supported: 1,
+                    supported: 2,
                     ..
                 }
             ),
@@ -147,11 +178,11 @@ fn a_newer_version_is_refused_naming_the_file_and_both_versions() {
         let msg = e.to_string();
         assert!(msg.contains(&future.display().to_string()), "{msg}");
         assert!(
-            msg.contains("config version 7") && msg.contains("this avdc's (1)"),
+            msg.contains("config version 7") && msg.contains("this avdc's (2)"),
             "{msg}"
         );
     }
-    let e = RunConfig::load_saved(&future, &["version=1".into()]).unwrap_err();
+    let e = RunConfig::load_saved(&future, &["version=2".into()]).unwrap_err();
     assert!(matches!(e, RunConfigError::FutureVersion { .. }), "{e}");
     // `--set version=...` cannot make a config claim another version.
     let e = RunConfig::load(&preset("tiny-cpu"), &["version=0".into()]).unwrap_err();
@@ -181,9 +212,8 @@ fn the_old_runs_loader_resumes_with_the_short_last_batch() {
     };
     let cfg = RunConfig::load_saved(&fixture(RUN_CONFIG), &[]).unwrap();
     assert_eq!(sizes(&cfg), [1, 2, 2, 2]);
-    // Read as a preset (today's default), the same cursor gives full batches: the upgrade is what keeps the
-    // old run's batches.
-    let preset_like = RunConfig::load(&fixture(RUN_CONFIG), &[]).unwrap();
-    assert_eq!(preset_like.data.last_batch, LastBatch::Carry);
-    assert_eq!(sizes(&preset_like), [2, 2, 2, 2]);
+    // With today's default, the same cursor gives full batches: the upgrade is what keeps the old run's batches.
+    let mut today = cfg.clone();
+    today.data.last_batch = LastBatch::Carry;
+    assert_eq!(sizes(&today), [2, 2, 2, 2]);
 }

@@ -175,7 +175,7 @@ fn golden_diffusion_ddim_loops() {
             .split_once("_w")
             .unwrap_or_else(|| panic!("loop_S{m}: no _w"));
         let (s, w): (usize, f64) = (parse("S", s), parse("w", w));
-        let d = diffusion_fixtures::diffusion_with_steps(s);
+        let d = diffusion();
         let p = format!("loop_S{m}_");
         let init = fx.t::<4>(&format!("{p}init_noise"), &dev);
         let shape = init.dims();
@@ -187,6 +187,7 @@ fn golden_diffusion_ddim_loops() {
                 fx.t("loop_x_cond", &dev),
                 fx.t("loop_task_embed", &dev),
                 w,
+                s,
                 &mut noise,
                 true,
             )
@@ -239,6 +240,7 @@ fn golden_diffusion_ddpm_loop() {
             fx.t("x_cond", &dev),
             fx.t("task_embed", &dev),
             0.0,
+            timesteps,
             &mut noise,
             true,
         )

@@ -17,7 +17,7 @@
 use crate::diffusion_fixtures;
 use crate::unet_fixture;
 
-use avdc_train::diffusion::{DiffusionConfig, GaussianDiffusion, StoredNoise};
+use avdc_train::diffusion::{GaussianDiffusion, StoredNoise};
 use burn::tensor::Device;
 use diffusion_fixtures::{Fixture, assert_close, vals};
 
@@ -28,11 +28,7 @@ fn golden_unet_ddim_sample() {
     let meta = unet_fixture::meta();
     let s = meta["ddim"]["S"].as_u64().expect("ddim.S") as usize;
     let model = unet_fixture::model(&dev);
-    let d = GaussianDiffusion::new(DiffusionConfig {
-        sampling_timesteps: s,
-        ..unet_fixture::diffusion_config(&meta)
-    })
-    .unwrap();
+    let d = GaussianDiffusion::new(unet_fixture::diffusion_config(&meta)).unwrap();
     let mut weights: Vec<f64> = meta["ddim"]["guidance_weights"]
         .as_array()
         .expect("guidance_weights")
@@ -74,6 +70,7 @@ fn golden_unet_ddim_sample() {
                 fx.t("x_cond", &dev),
                 fx.t("text_tokens", &dev),
                 w,
+                s,
                 &mut noise,
                 true,
             )

@@ -1,12 +1,13 @@
-//! The presets in `configs/` load, validate and describe the paper's models; resume rules name the key.
+//! The presets in `configs/` load, validate and state each fact once; resume rules name the key.
 
 use std::path::PathBuf;
 
 use avdc_train::trainer::RunConfig;
+use avdc_train::trainer::config::SamplingSteps;
 
 fn preset(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../configs")
+    avdc_testdata::repo_root()
+        .join("configs")
         .join(format!("{name}.toml"))
 }
 
@@ -23,14 +24,19 @@ fn every_preset_loads_and_is_consistent() {
     for (name, h, w, t, b, steps, save) in expect {
         let c = RunConfig::load(&preset(name), &[]).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(c.model.image_size, [h, w], "{name}");
-        assert_eq!(c.data.sampler.frames(), t, "{name}");
+        assert_eq!(c.model.sample_per_seq, t, "{name}");
+        // The clip length and the frame size are stated once, in [model]: the loader takes them from there.
+        assert_eq!(c.sampler().unwrap().frames(), t, "{name}");
+        let out = c.preprocess().resize.unwrap();
+        assert_eq!([out.height as usize, out.width as usize], [h, w], "{name}");
         assert_eq!(c.train.batch_size, b, "{name}");
         assert_eq!(c.train.steps, steps, "{name}");
         assert_eq!(c.train.save_every, save, "{name}");
         // AVDC's Trainer constants (`docs/reference.md#trainer-constants`) unless the preset says otherwise.
-        assert_eq!(c.train.betas, [0.9, 0.99], "{name}");
-        assert_eq!(c.train.eps, 1e-8, "{name}");
-        assert_eq!(c.train.grad_clip, Some(1.0), "{name}");
+        let adam = &c.train.optimizer;
+        assert_eq!([adam.beta1, adam.beta2], [0.9, 0.99], "{name}");
+        assert_eq!(adam.eps, 1e-8, "{name}");
+        assert_eq!(adam.max_grad_norm, Some(1.0), "{name}");
         assert_eq!(c.train.ema.beta, 0.999, "{name}");
         assert_eq!(c.train.ema.update_every, 10, "{name}");
         assert_eq!(c.diffusion.timesteps, 100, "{name}");
@@ -42,54 +48,116 @@ fn every_preset_loads_and_is_consistent() {
     assert_eq!(tiny.model.num_res_blocks, 1);
     assert_eq!(tiny.model.attention_resolutions, vec![4]);
     assert_eq!(tiny.model.num_head_channels, 32);
-    assert_eq!(tiny.model.task_token_channels, 512);
     assert_eq!(tiny.model.text_len, 77);
+    // The token width is the random encoder's.
+    assert_eq!(tiny.text.token_width().unwrap(), 512);
+    assert_eq!(tiny.unet(512).task_token_channels, 512);
 }
 
 #[test]
-fn inconsistent_settings_and_unknown_keys_are_named() {
+fn one_key_changes_the_clip_length_and_keys_stated_twice_are_refused() {
     let p = preset("tiny-cpu");
-    let e = RunConfig::load(&p, &["data.sampler.frames=7".into()])
+    // Clips of 4 frames: one key, and the sampler follows.
+    let c = RunConfig::load(&p, &["model.sample_per_seq=4".into()]).unwrap();
+    assert_eq!(c.sampler().unwrap().frames(), 4);
+    // Another frame size: one key, and the final resize follows.
+    let c = RunConfig::load(&p, &["model.image_size=[64, 64]".into()]).unwrap();
+    assert_eq!(c.preprocess().resize.unwrap().width, 64);
+    for (set, key) in [
+        ("data.sampler.frames=7", "frames"),
+        ("data.preprocess.resize={ width = 8, height = 8 }", "resize"),
+        ("model.task_token_channels=768", "task_token_channels"),
+        ("diffusion.sampling_timesteps=7", "sampling_timesteps"),
+        ("train.lr=0.5", "lr"),
+        ("train.stepz=3", "stepz"),
+    ] {
+        let e = RunConfig::load(&p, &[set.into()]).unwrap_err().to_string();
+        assert!(e.contains(key), "{set}: {e}");
+    }
+    let e = RunConfig::load(&p, &["model.sample_per_seq=1".into()])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("data.sampler.frames"), "{e}");
-    let e = RunConfig::load(&p, &["model.image_size=[64, 64]".into()])
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("data.preprocess"), "{e}");
-    let e = RunConfig::load(&p, &["train.stepz=3".into()])
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("stepz"), "{e}");
-    let e = RunConfig::load(&p, &["text.random_width=256".into()])
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("text.random_width"), "{e}");
+    assert!(e.contains("sample_per_seq"), "{e}");
 }
 
-/// One key sets the sampling steps, as the original's one `sampling_timesteps` argument does:
-/// `diffusion.sampling_timesteps` unless `sample.steps` overrides it (the key a resume may change).
+/// `[text]` is one of three kinds, each with only its own keys.
 #[test]
-fn sampling_steps_follow_the_diffusion_section_unless_sample_steps_is_set() {
+fn text_kinds_take_only_their_own_keys() {
+    let p = preset("tiny-cpu");
+    // The random encoder has no weights file.
+    let e = RunConfig::load(&p, &["text.weights=w.safetensors".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("weights"), "{e}");
+    // A pretrained one needs its files, and has no `width`.
+    let e = RunConfig::load(&p, &["text.kind=clip".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("width") || e.contains("weights"), "{e}");
+    let clip = RunConfig::load(&preset("metaworld"), &[]).unwrap();
+    assert_eq!(clip.text.kind(), "clip");
+    let e = RunConfig::load(&preset("metaworld"), &["text.width=512".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("width"), "{e}");
+    // The token width of a pretrained encoder is its config.json's (CLIP's hidden_size).
+    let config = avdc_testdata::golden("clip-tiny/config.json");
+    let tiny_clip = RunConfig::load(
+        &preset("metaworld"),
+        &[format!("text.config={}", config.display())],
+    )
+    .unwrap();
+    let hidden = avdc_text::ClipTextConfig::from_json_file(&config)
+        .unwrap()
+        .hidden_size;
+    assert_eq!(tiny_clip.text.token_width().unwrap(), hidden);
+    let e = clip.text.token_width().unwrap_err().to_string();
+    assert!(e.contains("text.config"), "{e}");
+}
+
+/// One key sets the sampling steps (the original's one `sampling_timesteps` argument): `sample.steps`, a
+/// number of DDIM steps or `"ddpm"` = the diffusion's own `timesteps`.
+#[test]
+fn sampling_steps_are_one_key_and_ddpm_means_the_diffusions_timesteps() {
     let p = preset("tiny-cpu");
     let c = RunConfig::load(&p, &[]).unwrap();
-    assert_eq!((c.sample.steps, c.sample_steps()), (None, 10));
-    let c = RunConfig::load(&p, &["diffusion.sampling_timesteps=7".into()]).unwrap();
-    assert_eq!(c.sample_steps(), 7);
+    assert_eq!(
+        (c.sample.steps, c.sample_steps()),
+        (SamplingSteps::Steps(10), 10)
+    );
     let c = RunConfig::load(&p, &["sample.steps=3".into()]).unwrap();
     assert_eq!(c.sample_steps(), 3);
-    // The original's default for every other preset: 100 of 100 steps, i.e. ancestral DDPM.
+    let c = RunConfig::load(
+        &p,
+        &[
+            "sample.steps=ddpm".into(),
+            "diffusion.timesteps=1000".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(
+        c.sample_steps(),
+        1000,
+        "ddpm is every diffusion step, not 100"
+    );
+    // The original's default for every other preset: DDPM over its 100 steps.
     for name in ["metaworld", "ithor", "bridge", "human-finetune"] {
-        assert_eq!(
-            RunConfig::load(&preset(name), &[]).unwrap().sample_steps(),
-            100,
-            "{name}"
-        );
+        let c = RunConfig::load(&preset(name), &[]).unwrap();
+        assert_eq!(c.sample.steps, SamplingSteps::Ddpm, "{name}");
+        assert_eq!(c.sample_steps(), 100, "{name}");
     }
-    for bad in ["sample.steps=0", "sample.steps=101"] {
+    for bad in ["sample.steps=0", "sample.steps=101", "sample.steps=ddim"] {
         let e = RunConfig::load(&p, &[bad.into()]).unwrap_err().to_string();
-        assert!(e.contains("sample.steps"), "{bad}: {e}");
+        assert!(e.contains("steps"), "{bad}: {e}");
     }
+    // The command line's spellings.
+    assert_eq!("ddpm".parse::<SamplingSteps>(), Ok(SamplingSteps::Ddpm));
+    assert_eq!("12".parse::<SamplingSteps>(), Ok(SamplingSteps::Steps(12)));
+    assert_eq!(
+        "ddim:12".parse::<SamplingSteps>(),
+        Ok(SamplingSteps::Steps(12))
+    );
+    assert!("0".parse::<SamplingSteps>().is_err());
 }
 
 #[test]
@@ -101,13 +169,14 @@ fn resume_allows_schedule_keys_and_refuses_shape_keys() {
         .with_overrides(&[
             "train.steps=5000".into(),
             "data.path=/elsewhere".into(),
+            "text.tokenizer=/elsewhere/tokenizer.json".into(),
             "sample.steps=20".into(),
         ])
         .unwrap();
     saved.check_resume(&longer, &run).unwrap();
     for (set, key) in [
         ("model.model_channels=64", "model.model_channels"),
-        ("train.lr=0.5", "train.lr"),
+        ("train.optimizer.lr=0.5", "train.optimizer.lr"),
         ("train.seed=9", "train.seed"),
         ("model.conditioning=\"cat_t\"", "model.conditioning"),
     ] {

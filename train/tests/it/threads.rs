@@ -36,8 +36,7 @@ fn config() -> RunConfig {
         "model.model_channels=32",
         "model.channel_mult=[1,2]",
         "model.attention_resolutions=[2]",
-        "model.task_token_channels=32",
-        "text.random_width=32",
+        "text.width=32",
     ]
     .map(String::from)
     .to_vec();
@@ -58,7 +57,7 @@ fn step(cfg: &RunConfig, b: usize, threads: usize) -> Outcome {
         let device = Device::flex();
         device.seed(11);
         let ad = device.clone().autodiff();
-        let m = &cfg.model;
+        let m = &cfg.unet(cfg.text.token_width().expect("width"));
         let (h, w) = (m.image_size[0], m.image_size[1]);
         let f = m.future_frames();
         let model = AvdcUnet::new(m, &ad, 3).expect("model");

@@ -4,7 +4,23 @@
 use avdc_train::model::{
     AvdcUnet, Conditioning, ConfigError, ShapeError, UnetConfig, describe, describe_model,
 };
+use avdc_train::trainer::RunConfig;
 use burn::tensor::{Device, Distribution, Int, Tensor};
+
+/// `configs/<name>.toml`, the only place presets are defined.
+fn preset(name: &str) -> RunConfig {
+    let path = avdc_testdata::repo_root()
+        .join("configs")
+        .join(format!("{name}.toml"));
+    RunConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The model of a preset: its `[model]` with its text encoder's token width (CLIP ViT-B/32's 512 for the
+/// paper presets, whose CLIP files are not in the repository; the random encoder's `width` for tiny-cpu).
+fn unet(name: &str) -> UnetConfig {
+    let c = preset(name);
+    c.unet(c.text.token_width_or_documented())
+}
 
 fn count(cfg: &UnetConfig) -> usize {
     // Building the model initialises nothing (lazy parameters), so this is instant even for the
@@ -17,14 +33,14 @@ fn count(cfg: &UnetConfig) -> usize {
 #[test]
 fn paper_presets_have_the_original_parameter_counts() {
     // docs/reference.md#presets: sum(p.numel() for p in UnetMW().unet.parameters()) etc.
-    assert_eq!(count(&UnetConfig::metaworld()), 201_087_649);
-    assert_eq!(count(&UnetConfig::ithor()), 108_837_665);
-    assert_eq!(count(&UnetConfig::bridge()), 165_638_177);
+    assert_eq!(count(&unet("metaworld")), 201_087_649);
+    assert_eq!(count(&unet("ithor")), 108_837_665);
+    assert_eq!(count(&unet("bridge")), 165_638_177);
 }
 
 #[test]
 fn tiny_cpu_preset_is_exactly_the_issue_definition() {
-    let c = UnetConfig::tiny_cpu();
+    let c = unet("tiny-cpu");
     assert_eq!(c.image_size, [32, 32]);
     assert_eq!(c.sample_per_seq, 8);
     assert_eq!(c.future_frames(), 7);
@@ -45,18 +61,18 @@ fn tiny_cpu_preset_is_exactly_the_issue_definition() {
 fn perceiver_width_follows_the_token_width() {
     // PerceiverResampler(dim=768): pos_emb 512·768, latents 64·768, ... = 15,405,568 vs 7,649,024,
     // plus the task projection Linear(768 → 512) vs Linear(512 → 512).
-    let mut t5 = UnetConfig::ithor();
+    let mut t5 = unet("ithor");
     t5.task_token_channels = 768;
-    let d = count(&t5) - count(&UnetConfig::ithor());
+    let d = count(&t5) - count(&unet("ithor"));
     assert_eq!(d, (15_405_568 - 7_649_024) + 256 * 512);
 }
 
 #[test]
 fn cat_t_changes_only_the_input_conv() {
     // cat_t: 3 input channels instead of 6 → input_blocks.0.0.spatial_conv.weight [32, 3, 3, 3].
-    let mut cfg = UnetConfig::tiny_cpu();
+    let mut cfg = unet("tiny-cpu");
     cfg.conditioning = Conditioning::CatT;
-    assert_eq!(count(&UnetConfig::tiny_cpu()) - count(&cfg), 32 * 3 * 3 * 3);
+    assert_eq!(count(&unet("tiny-cpu")) - count(&cfg), 32 * 3 * 3 * 3);
     let model = AvdcUnet::new(&cfg, &Device::flex(), 0).expect("valid");
     let conv = model
         .param_infos()
@@ -67,20 +83,17 @@ fn cat_t_changes_only_the_input_conv() {
 }
 
 #[test]
-fn presets_resolve_by_name_and_round_trip_through_toml() {
-    for name in ["metaworld", "ithor", "bridge", "tiny-cpu"] {
-        let cfg = UnetConfig::preset(name).expect("known preset");
-        cfg.validate().expect("preset validates");
-        let text = toml::to_string(&cfg).expect("serialise");
+fn model_sections_round_trip_through_toml_and_state_each_fact_once() {
+    for name in ["metaworld", "ithor", "bridge", "tiny-cpu", "human-finetune"] {
+        let c = preset(name);
+        unet(name).validate().expect("preset validates");
+        let text = toml::to_string(&c.model).expect("serialise");
+        assert!(!text.contains("task_token_channels"), "{name}: {text}");
         let back: UnetConfig = toml::from_str(&text).expect("parse");
-        assert_eq!(back, cfg, "{name}");
+        assert_eq!(back, c.model, "{name}");
     }
-    assert!(matches!(
-        UnetConfig::preset("metaworl"),
-        Err(ConfigError::UnknownPreset(_))
-    ));
     // deny_unknown_fields: a typo is an error, not a silently ignored key.
-    let mut text = toml::to_string(&UnetConfig::tiny_cpu()).expect("serialise");
+    let mut text = toml::to_string(&preset("tiny-cpu").model).expect("serialise");
     text.push_str("num_res_block = 2\n");
     let err = toml::from_str::<UnetConfig>(&text).unwrap_err().to_string();
     assert!(err.contains("num_res_block"), "{err}");
@@ -93,14 +106,19 @@ fn presets_resolve_by_name_and_round_trip_through_toml() {
         num_res_blocks = 3
         attention_resolutions = [4, 8]
         num_head_channels = 32
-        task_token_channels = 512
         text_len = 77
     "#;
     let parsed: UnetConfig = toml::from_str(minimal).expect("parse");
-    assert_eq!(parsed, UnetConfig::bridge());
+    assert_eq!(parsed, preset("bridge").model);
     let cat_t: UnetConfig =
         toml::from_str(&format!("{minimal}conditioning = \"cat_t\"\n")).expect("parse");
     assert_eq!(cat_t.conditioning, Conditioning::CatT);
+    // The token width is the text encoder's, never a [model] key.
+    let twice = format!("{minimal}task_token_channels = 512\n");
+    let err = toml::from_str::<UnetConfig>(&twice)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("task_token_channels"), "{err}");
 }
 
 #[test]
@@ -109,29 +127,29 @@ fn invalid_configs_name_the_field() {
         Err(ConfigError::Invalid { field, .. }) => field,
         other => panic!("expected Invalid, got {other:?}"),
     };
-    let mut c = UnetConfig::tiny_cpu();
+    let mut c = unet("tiny-cpu");
     c.image_size = [30, 32];
     assert_eq!(field_of(c), "image_size");
-    let mut c = UnetConfig::tiny_cpu();
+    let mut c = unet("tiny-cpu");
     c.model_channels = 48;
     assert_eq!(field_of(c), "model_channels");
-    let mut c = UnetConfig::tiny_cpu();
+    let mut c = unet("tiny-cpu");
     c.num_head_channels = 48;
     assert_eq!(field_of(c), "num_head_channels");
-    let mut c = UnetConfig::tiny_cpu();
+    let mut c = unet("tiny-cpu");
     c.text_len = 513;
     assert_eq!(field_of(c), "text_len");
-    let mut c = UnetConfig::tiny_cpu();
+    let mut c = unet("tiny-cpu");
     c.sample_per_seq = 1;
     assert_eq!(field_of(c), "sample_per_seq");
-    let mut c = UnetConfig::tiny_cpu();
+    let mut c = unet("tiny-cpu");
     c.channel_mult = vec![];
     assert!(AvdcUnet::new(&c, &Device::flex(), 0).is_err());
 }
 
 #[test]
 fn describe_reports_the_tree_and_serialises() {
-    let cfg = UnetConfig::metaworld();
+    let cfg = unet("metaworld");
     let model = AvdcUnet::new(&cfg, &Device::flex(), 0).expect("valid");
     let d = describe_model(&model, &cfg);
     assert_eq!(d.total_params, 201_087_649);
@@ -183,7 +201,7 @@ fn tiny_cpu_forward_has_the_wrapper_shapes_in_both_conditioning_modes() {
     let device = Device::flex();
     device.seed(3);
     for conditioning in [Conditioning::CatC, Conditioning::CatT] {
-        let mut cfg = UnetConfig::tiny_cpu();
+        let mut cfg = unet("tiny-cpu");
         cfg.conditioning = conditioning;
         let model = AvdcUnet::new(&cfg, &device, 5).expect("valid");
         let f = cfg.future_frames();
@@ -201,7 +219,7 @@ fn tiny_cpu_forward_has_the_wrapper_shapes_in_both_conditioning_modes() {
 #[test]
 fn wrapper_rejects_inconsistent_inputs_by_name() {
     let device = Device::flex();
-    let model = AvdcUnet::new(&UnetConfig::tiny_cpu(), &device, 0).expect("valid");
+    let model = AvdcUnet::new(&unet("tiny-cpu"), &device, 0).expect("valid");
     let t = || Tensor::<1, Int>::from_ints([1], &device);
     let tok = |l: usize, d: usize| Tensor::<3>::zeros([1, l, d], &device);
     let x = |c: usize, h: usize| Tensor::<4>::zeros([1, c, h, 32], &device);
@@ -242,7 +260,7 @@ fn wrapper_rejects_inconsistent_inputs_by_name() {
 
 #[test]
 fn init_is_a_function_of_the_seed() {
-    let cfg = UnetConfig::tiny_cpu();
+    let cfg = unet("tiny-cpu");
     let device = Device::flex();
     let export = |seed| {
         AvdcUnet::new(&cfg, &device, seed)

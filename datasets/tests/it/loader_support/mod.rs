@@ -162,3 +162,58 @@ pub fn metaworld_records(root: &Path, codec: Codec) -> Vec<VideoRecord> {
     }
     out
 }
+
+/// The data settings of AVDC's three training scripts, as the tests' fixtures (the library has no presets: a
+/// run's settings come from `configs/*.toml`, whose `[data]` sections state the same values).
+pub mod avdc {
+    use avdc_datasets::loader::LoaderConfig;
+    use avdc_datasets::sampler::Sampler;
+    use avdc_datasets::transform::{Preprocess, Size};
+
+    /// Meta-World's training stack (`randomcrop=True`): from 320×240, CenterCrop 160, a random 128 crop,
+    /// Resize 128 (a no-op). Net: a 128×128 window with top-left `x ∈ [80, 112]`, `y ∈ [40, 72]`.
+    pub fn metaworld_preprocess() -> Preprocess {
+        Preprocess {
+            input_size: Some(Size::new(320, 240)),
+            center_crop: Some(Size::new(160, 160)),
+            random_crop: Some(Size::new(128, 128)),
+            resize: Some(Size::new(128, 128)),
+        }
+    }
+
+    /// Meta-World without augmentation (`randomcrop=False`): CenterCrop 128 of the 320×240 frame.
+    pub fn metaworld_center_preprocess() -> Preprocess {
+        Preprocess {
+            input_size: Some(Size::new(320, 240)),
+            center_crop: Some(Size::new(128, 128)),
+            random_crop: None,
+            resize: Some(Size::new(128, 128)),
+        }
+    }
+
+    /// Bridge: Resize((48, 64)), 64 wide and 48 high.
+    pub fn bridge_preprocess() -> Preprocess {
+        Preprocess {
+            resize: Some(Size::new(64, 48)),
+            ..Preprocess::default()
+        }
+    }
+
+    /// Meta-World's sampler: adaptive, T = 8.
+    pub fn metaworld_sampler() -> Sampler {
+        Sampler::Adaptive { frames: 8 }
+    }
+
+    /// Meta-World's loader at batch `b`.
+    pub fn metaworld_loader(b: usize) -> LoaderConfig {
+        LoaderConfig::new(metaworld_sampler(), metaworld_preprocess(), b)
+    }
+
+    /// Bridge's loader at batch `b`: uniform T = 7, 1 GiB clip cache.
+    pub fn bridge_loader(b: usize) -> LoaderConfig {
+        LoaderConfig {
+            cache_bytes: 1 << 30,
+            ..LoaderConfig::new(Sampler::Uniform { frames: 7 }, bridge_preprocess(), b)
+        }
+    }
+}

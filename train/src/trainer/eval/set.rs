@@ -142,7 +142,7 @@ fn shards_digest(ds: &Dataset) -> String {
         .iter()
         .map(|s| s.sha256.as_str())
         .collect();
-    avdc_checkpoints::config::hash(&sums)
+    crate::trainer::config::table::hash(&sums)
 }
 
 fn bad(path: &Path, reason: String) -> TrainError {
@@ -214,7 +214,7 @@ impl EvalSet {
 
     /// sha256 (hex) of the set's canonical JSON: what reports cite.
     pub fn digest(&self) -> String {
-        avdc_checkpoints::config::hash(self)
+        crate::trainer::config::table::hash(self)
     }
 
     /// Frames per clip, the conditioning frame included (`T`).

@@ -106,7 +106,7 @@ pub struct SweepSettings {
     /// Weights.
     pub weights: WeightsChoice,
     /// `--sampling` steps as asked (`null`: each checkpoint's configured default).
-    pub sampling_steps: Option<usize>,
+    pub sampling_steps: Option<crate::trainer::config::SamplingSteps>,
     /// `--guidance` as asked (`null`: the configured default).
     pub guidance: Option<f64>,
     /// Noise seed.

@@ -216,8 +216,8 @@ pub fn json(sub: &str) -> serde_json::Value {
 
 /// `diffusion/meta.json` `config` (the `GoalGaussianDiffusion` kwargs the fixture was made with) as our
 /// config: `timesteps`, `min_snr_gamma`, `ddim_sampling_eta`; the schedule, objective and loss must be the ones
-/// the port implements (cosine, pred_v, l2 with the min-SNR weight). `sampling_timesteps` = `timesteps`
-/// (ancestral), as in the README's `p_sample_loop`; DDIM tests override it.
+/// the port implements (cosine, pred_v, l2 with the min-SNR weight). The sampling steps are an argument of
+/// each sample.
 pub fn diffusion_config() -> avdc_train::diffusion::DiffusionConfig {
     let meta = json("diffusion/meta.json");
     let c = &meta["config"];
@@ -235,7 +235,6 @@ pub fn diffusion_config() -> avdc_train::diffusion::DiffusionConfig {
         .expect("diffusion/meta.json config.timesteps") as usize;
     avdc_train::diffusion::DiffusionConfig {
         timesteps,
-        sampling_timesteps: timesteps,
         ddim_eta: c["ddim_sampling_eta"]
             .as_f64()
             .expect("diffusion/meta.json config.ddim_sampling_eta"),
@@ -244,15 +243,6 @@ pub fn diffusion_config() -> avdc_train::diffusion::DiffusionConfig {
             .expect("diffusion/meta.json config.min_snr_gamma"),
         ..Default::default()
     }
-}
-
-/// The diffusion of [`diffusion_config`] with `sampling_timesteps = s`.
-pub fn diffusion_with_steps(s: usize) -> avdc_train::diffusion::GaussianDiffusion {
-    avdc_train::diffusion::GaussianDiffusion::new(avdc_train::diffusion::DiffusionConfig {
-        sampling_timesteps: s,
-        ..diffusion_config()
-    })
-    .unwrap_or_else(|e| panic!("diffusion with {s} sampling steps: {e}"))
 }
 
 impl Fixture {

@@ -1,9 +1,9 @@
-//! Tool configs: one TOML file per run, `--set key=value` overrides, and a hash of the resolved config.
+//! The TOML side of the run config: parse a file into a table, apply `--set key=value` overrides, deserialise,
+//! and hash or diff resolved values.
 //!
-//! Every tool has one config struct (serde, `deny_unknown_fields`); this module does the generic part: parse the
-//! TOML, apply dotted overrides (`--set train.steps=100 --set data.path=out/mw`), deserialise, and hash the
-//! resolved value so a checkpoint can say which config produced it. A mistyped key in the file or in `--set` is an
-//! error that names it, never silently ignored.
+//! Why tables: overrides are dotted paths into the file as the user wrote it, and version upgrades
+//! ([`super::upgrade`]) rewrite an old file's keys before it is deserialised, so both work on the table, and only the
+//! result is typed. A mistyped key in the file or in `--set` is an error that names it, never silently ignored.
 
 use std::path::{Path, PathBuf};
 
@@ -103,18 +103,31 @@ pub fn read_table(path: &Path) -> Result<toml::Table, ConfigError> {
         path: path.to_path_buf(),
         source,
     })?;
+    parse_table(&text, &path.display().to_string())
+}
+
+/// Parses TOML text into a table; `what` names it in errors.
+pub fn parse_table(text: &str, what: &str) -> Result<toml::Table, ConfigError> {
     text.parse::<toml::Table>()
         .map_err(|e| ConfigError::Invalid {
-            what: path.display().to_string(),
+            what: what.to_string(),
             message: e.to_string(),
         })
 }
 
-/// Loads a config file, applies overrides and deserialises it.
-pub fn load<T: DeserializeOwned>(path: &Path, sets: &[String]) -> Result<T, ConfigError> {
-    let mut table = read_table(path)?;
-    apply_overrides(&mut table, sets)?;
-    from_table(table, &path.display().to_string())
+/// A resolved config as a table (to apply overrides to it).
+pub fn to_table<T: Serialize>(config: &T) -> Result<toml::Table, ConfigError> {
+    match toml::Value::try_from(config) {
+        Ok(toml::Value::Table(t)) => Ok(t),
+        Ok(other) => Err(ConfigError::Invalid {
+            what: "resolved config".into(),
+            message: format!("is a {}, not a table", other.type_str()),
+        }),
+        Err(e) => Err(ConfigError::Invalid {
+            what: "resolved config".into(),
+            message: e.to_string(),
+        }),
+    }
 }
 
 /// The resolved config as TOML text (what is saved in the run folder).

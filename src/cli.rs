@@ -1,0 +1,156 @@
+//! Flags and value parsers shared by the training-side tools, so each flag is defined (and documented in
+//! `--help`) once: [`RunFlags`] for every tool that runs training (`avdc-train`, `avdc-finetune`,
+//! `avdc-ablate`), [`DeviceFlag`] and [`SetFlags`] for the tools that only load a model (`avdc-eval`,
+//! `avdc-sample`).
+
+use std::time::Duration;
+
+use burn::tensor::Device;
+
+/// Exit-code paragraph of the training tools.
+pub const HELP: &str = "Exit codes: 0 done (also: stopped by --max-steps, --time-budget or SIGTERM/SIGINT after \
+writing a checkpoint, or the run was already finished); 1 error; 2 usage; 3 the run is locked by another process.";
+
+/// `--device`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DeviceFlag {
+    /// Backend: cpu (burn's flex CPU backend, the default), vulkan, wgpu or cuda[:N]; the GPU ones need the
+    /// cargo feature of the same name.
+    #[arg(long, default_value = "cpu", value_parser = device_arg)]
+    pub device: String,
+}
+
+impl DeviceFlag {
+    /// The device (the name was checked when the arguments were parsed).
+    pub fn device(&self) -> anyhow::Result<Device> {
+        Ok(avdc_train::trainer::parse_device(&self.device)?)
+    }
+}
+
+/// `--set`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SetFlags {
+    /// Config override, repeatable (`--set train.steps=1000`). On a run that exists (a resume, an evaluation)
+    /// only what a resume may change: how long and how often, where the data and the text encoder's files
+    /// are, `sample.*`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+/// The flags of every tool that trains.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunFlags {
+    /// Overrides.
+    #[command(flatten)]
+    pub set: SetFlags,
+    /// Stop this invocation at step N (checkpointed); the run's own target stays train.steps.
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// Checkpoint and exit 0 before this much wall time (e.g. 55m for an hourly cron job).
+    #[arg(long, value_parser = parse_duration)]
+    pub time_budget: Option<Duration>,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceFlag,
+}
+
+impl RunFlags {
+    /// [`avdc_train::trainer::TrainOptions`] for `run` with these flags; the signal handlers are installed.
+    pub fn train_options(
+        &self,
+        run: std::path::PathBuf,
+    ) -> anyhow::Result<avdc_train::trainer::TrainOptions> {
+        Ok(avdc_train::trainer::TrainOptions {
+            resume_sets: self.set.sets.clone(),
+            max_steps: self.max_steps,
+            time_budget: self.time_budget,
+            command: command_line(),
+            stop: avdc_train::trainer::StopFlag::install(),
+            ..avdc_train::trainer::TrainOptions::new(run, self.device.device()?)
+        })
+    }
+}
+
+/// A `--device` value this build can run (the error names the feature to build with).
+fn device_arg(s: &str) -> Result<String, String> {
+    avdc_train::trainer::parse_device(s)
+        .map(|_| s.trim().to_string())
+        .map_err(|e| e.to_string())
+}
+
+/// The command line, recorded in locks.
+pub fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
+}
+
+/// Parses `55m`, `1h30m`, `90s`, `2h`, or plain seconds.
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let bad = || format!("bad duration {s:?} (examples: 55m, 1h30m, 90s)");
+    if let Ok(secs) = s.parse::<f64>() {
+        return Duration::try_from_secs_f64(secs).map_err(|_| bad());
+    }
+    let mut total = 0f64;
+    let mut num = String::new();
+    for c in s.chars() {
+        if c.is_ascii_digit() || c == '.' {
+            num.push(c);
+            continue;
+        }
+        let v: f64 = num.parse().map_err(|_| bad())?;
+        num.clear();
+        total += v * match c {
+            'h' => 3600.0,
+            'm' => 60.0,
+            's' => 1.0,
+            _ => return Err(format!("bad duration unit {c:?} in {s:?} (use h, m, s)")),
+        };
+    }
+    if !num.is_empty() {
+        return Err(format!(
+            "bad duration {s:?}: number without unit at the end"
+        ));
+    }
+    Duration::try_from_secs_f64(total).map_err(|_| bad())
+}
+
+/// A guidance weight: any finite float (NaN and infinities would turn every sample into NaN).
+pub fn guidance_arg(s: &str) -> Result<f64, String> {
+    let valid = "valid: any finite number, e.g. 0, 1.5";
+    let g: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number ({valid})"))?;
+    if g.is_finite() {
+        Ok(g)
+    } else {
+        Err(format!("{s} is not a valid guidance weight ({valid})"))
+    }
+}
+
+/// A count of 1 or more.
+pub fn positive_arg(s: &str) -> Result<usize, String> {
+    match s.trim().parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "{s:?} is out of range (valid: a whole number, 1 or more)"
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations() {
+        assert_eq!(parse_duration("55m").unwrap(), Duration::from_secs(3300));
+        assert_eq!(parse_duration("1h30m").unwrap(), Duration::from_secs(5400));
+        assert_eq!(parse_duration("90").unwrap(), Duration::from_secs(90));
+        assert!(parse_duration("5x").is_err());
+        assert!(parse_duration("5m3").is_err());
+        assert!(parse_duration("inf").is_err());
+        assert!(parse_duration("-3").is_err());
+        assert!(parse_duration("99999999999999999999h").is_err());
+    }
+}
