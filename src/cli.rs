@@ -37,6 +37,28 @@ pub struct SetFlags {
     pub sets: Vec<String>,
 }
 
+/// How a trained model is sampled: the flags `avdc-eval` and `avdc-sample` share.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SamplingFlags {
+    /// Sampling steps: ddpm (all of the run's diffusion.timesteps) or a number of DDIM steps, 1 up to it.
+    /// Default: the run's sample.steps.
+    #[arg(long, alias = "sampling")]
+    pub steps: Option<avdc_train::trainer::config::SamplingSteps>,
+    /// Classifier-free guidance weight (a finite float). Default: the run's sample.guidance.
+    #[arg(long, value_parser = guidance_arg)]
+    pub guidance: Option<f64>,
+    /// Which weights: the EMA ones (what the original samples with) or the online ones.
+    #[arg(long, value_enum, default_value_t = avdc_train::trainer::load::WeightsChoice::Ema)]
+    pub weights: avdc_train::trainer::load::WeightsChoice,
+    /// Overrides of the run's saved config: where its data and text-encoder files are now (a run folder
+    /// that moved), `sample.*`.
+    #[command(flatten)]
+    pub set: SetFlags,
+    /// Device.
+    #[command(flatten)]
+    pub device: DeviceFlag,
+}
+
 /// The flags of every tool that trains.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunFlags {

@@ -249,13 +249,9 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
         }],
         log_y: true,
     };
-    let loss_png = a.out.join("loss.png");
-    let loss_svg = a.out.join("loss.svg");
-    let mut png = Vec::new();
-    plot.to_png()
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-    write_file(&loss_png, &png)?;
-    write_file(&loss_svg, plot.to_svg().as_bytes())?;
+    let (loss_png, loss_svg) = plot
+        .write(&a.out.join("loss"))
+        .with_context(|| format!("writing {}", a.out.join("loss.png").display()))?;
     files.extend([
         loss_png,
         loss_svg,

@@ -10,14 +10,12 @@ use std::ffi::OsString;
 use std::path::PathBuf;
 
 use avdc_train::trainer::ablate::EvalPoint;
-use avdc_train::trainer::config::SamplingSteps;
 use avdc_train::trainer::eval::metrics::{definitions_help, fmt_value};
 use avdc_train::trainer::eval::report::evaluate_into;
 use avdc_train::trainer::eval::sweep::{Selection, SweepOptions, sweep};
 use avdc_train::trainer::eval::{EvalOptions, EvalReport};
-use avdc_train::trainer::load::WeightsChoice;
 
-use crate::cli::{DeviceFlag, HELP, SetFlags, guidance_arg, positive_arg};
+use crate::cli::{HELP, SamplingFlags, positive_arg};
 use crate::exit;
 
 fn long_help() -> String {
@@ -62,16 +60,6 @@ pub struct EvalArgs {
     /// Clips to draw (with --seed) when no eval set is given or found in --out.
     #[arg(long, default_value_t = 32, value_parser = positive_arg)]
     pub samples: usize,
-    /// Sampling steps: ddpm (all of the run's diffusion.timesteps) or a number of DDIM steps. Default: the
-    /// run's sample.steps.
-    #[arg(long, alias = "sampling")]
-    pub steps: Option<SamplingSteps>,
-    /// Classifier-free guidance weight (a finite float). Default: the run's sample.guidance.
-    #[arg(long, value_parser = guidance_arg)]
-    pub guidance: Option<f64>,
-    /// Which weights: the EMA ones (what the original samples with) or the online ones.
-    #[arg(long, value_enum, default_value_t = WeightsChoice::Ema)]
-    pub weights: WeightsChoice,
     /// Seed of the noise (batch i: seed + i), and of the clip draw when the set is drawn.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -88,20 +76,9 @@ pub struct EvalArgs {
     /// Also print the report JSON on stdout (one checkpoint).
     #[arg(long, conflicts_with = "checkpoints")]
     pub json: bool,
-    /// Overrides of the run's saved config: where its data and text-encoder files are now (a run folder
-    /// that moved), `sample.*`.
+    /// Steps, guidance, weights, overrides, device.
     #[command(flatten)]
-    pub set: SetFlags,
-    /// Device.
-    #[command(flatten)]
-    pub device: DeviceFlag,
-}
-
-fn weights_name(w: WeightsChoice) -> &'static str {
-    match w {
-        WeightsChoice::Ema => "EMA",
-        WeightsChoice::Online => "online",
-    }
+    pub sampling: SamplingFlags,
 }
 
 fn print_report(r: &EvalReport) {
@@ -113,7 +90,7 @@ fn print_report(r: &EvalReport) {
         o.psnr_frames.display(2),
         o.ssim_frames.display(4),
         r.n,
-        weights_name(r.weights),
+        r.weights.label(),
         r.sampler.kind.to_uppercase(),
         r.sampler.steps,
         r.sampler.guidance
@@ -121,7 +98,7 @@ fn print_report(r: &EvalReport) {
     println!(
         "clips: {} (eval set {})",
         r.eval_set.videos,
-        &r.eval_set.digest[..16.min(r.eval_set.digest.len())]
+        avdc_train::trainer::short_digest(&r.eval_set.digest)
     );
     println!("text encoder: {}", r.text_encoder);
     println!(
@@ -155,13 +132,13 @@ pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
             checkpoint,
             data: a.data.clone(),
             samples: a.samples,
-            steps: a.steps,
-            sets: a.set.sets.clone(),
-            guidance: a.guidance,
-            weights: a.weights,
+            steps: a.sampling.steps,
+            sets: a.sampling.set.sets.clone(),
+            guidance: a.sampling.guidance,
+            weights: a.sampling.weights,
             seed: a.seed,
             batch: a.batch,
-            device: a.device.device()?,
+            device: a.sampling.device.device()?,
             eval_set: a.eval_set.clone(),
         };
         if let Some(select) = &a.checkpoints {

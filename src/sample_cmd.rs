@@ -4,11 +4,9 @@
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use avdc_train::trainer::config::SamplingSteps;
-use avdc_train::trainer::load::WeightsChoice;
 use avdc_train::trainer::sample::{SampleOptions, sample};
 
-use crate::cli::{DeviceFlag, HELP, SetFlags, guidance_arg, positive_arg};
+use crate::cli::{HELP, SamplingFlags, positive_arg};
 use crate::exit;
 
 /// `avdc-sample` arguments.
@@ -40,26 +38,12 @@ pub struct SampleArgs {
     /// --image), drawn as the top row.
     #[arg(long)]
     pub truth: Option<PathBuf>,
-    /// Sampling steps: ddpm (all of the run's diffusion.timesteps) or a number of DDIM steps, 1 up to it.
-    /// Default: the run's sample.steps.
-    #[arg(long)]
-    pub steps: Option<SamplingSteps>,
-    /// Guidance weight (a finite float). Default: the run's sample.guidance.
-    #[arg(long, value_parser = guidance_arg)]
-    pub guidance: Option<f64>,
-    /// Which weights: the EMA ones (what the original samples with) or the online ones.
-    #[arg(long, value_enum, default_value_t = WeightsChoice::Ema)]
-    pub weights: WeightsChoice,
     /// Noise seed of the first draw.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Overrides of the run's saved config: where its data and text-encoder files are now (a run folder
-    /// that moved), `sample.*`.
+    /// Steps, guidance, weights, overrides, device.
     #[command(flatten)]
-    pub set: SetFlags,
-    /// Device.
-    #[command(flatten)]
-    pub device: DeviceFlag,
+    pub sampling: SamplingFlags,
 }
 
 /// `avdc-sample`.
@@ -72,12 +56,12 @@ pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
             out: a.out.clone(),
             n: a.n,
             truth: a.truth.clone(),
-            steps: a.steps,
-            sets: a.set.sets.clone(),
-            guidance: a.guidance,
-            weights: a.weights,
+            steps: a.sampling.steps,
+            sets: a.sampling.set.sets.clone(),
+            guidance: a.sampling.guidance,
+            weights: a.sampling.weights,
             seed: a.seed,
-            device: a.device.device()?,
+            device: a.sampling.device.device()?,
         })?;
         println!(
             "wrote {}, {} and {} ({} draws of {} generated frames, seeds {}; text encoder: {})",

@@ -249,6 +249,25 @@ impl Plot {
         s
     }
 
+    /// Writes the plot as `<stem>.png` and `<stem>.svg` beside each other (each atomically), returning both
+    /// paths.
+    pub fn write(
+        &self,
+        stem: &std::path::Path,
+    ) -> std::io::Result<(std::path::PathBuf, std::path::PathBuf)> {
+        let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
+        let mut bytes = Vec::new();
+        self.to_png()
+            .write_to(
+                &mut std::io::Cursor::new(&mut bytes),
+                image::ImageFormat::Png,
+            )
+            .map_err(std::io::Error::other)?;
+        avdc_checkpoints::atomic::write_atomic(&png, &bytes)?;
+        avdc_checkpoints::atomic::write_atomic(&svg, self.to_svg().as_bytes())?;
+        Ok((png, svg))
+    }
+
     /// The plot rendered to pixels (720×450).
     pub fn to_png(&self) -> RgbImage {
         let f = self.frame();

@@ -243,13 +243,6 @@ fn read_points(path: &Path) -> Result<Vec<EvalPoint>, TrainError> {
     })
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    avdc_checkpoints::atomic::write_atomic(path, bytes).map_err(|source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
 fn latest_step(run: &Path) -> Result<u64, TrainError> {
     if !run.join("checkpoints").exists() {
         return Ok(0);
@@ -348,7 +341,7 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                         path: evals_path.clone(),
                         reason: e.to_string(),
                     })?;
-                write_file(&evals_path, text.as_bytes())?;
+                super::write_file(&evals_path, text.as_bytes())?;
             }
             if step >= total {
                 break;
@@ -430,7 +423,7 @@ fn write_outputs(
         });
     }
     let results_csv = opts.out.join("results.csv");
-    write_file(&results_csv, csv.as_bytes())?;
+    super::write_file(&results_csv, csv.as_bytes())?;
     let plot = Plot {
         title: match opts.ablation {
             Ablation::FirstFrame => "First-frame conditioning: last-frame MSE".into(),
@@ -441,17 +434,11 @@ fn write_outputs(
         series,
         log_y: false,
     };
-    let plot_svg = opts.out.join("plot.svg");
-    write_file(&plot_svg, plot.to_svg().as_bytes())?;
-    let plot_png = opts.out.join("plot.png");
-    let mut png = Vec::new();
-    plot.to_png()
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .map_err(|e| TrainError::Io {
-            path: plot_png.clone(),
-            source: std::io::Error::other(e),
-        })?;
-    write_file(&plot_png, &png)?;
+    let stem = opts.out.join("plot");
+    let (plot_png, plot_svg) = plot.write(&stem).map_err(|source| TrainError::Io {
+        path: stem.with_extension("png"),
+        source,
+    })?;
     Ok(AblateSummary {
         rows,
         finished,

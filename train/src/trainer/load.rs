@@ -23,6 +23,14 @@ pub enum WeightsChoice {
 }
 
 impl WeightsChoice {
+    /// `EMA` or `online`, for reports.
+    pub fn label(self) -> &'static str {
+        match self {
+            WeightsChoice::Ema => "EMA",
+            WeightsChoice::Online => "online",
+        }
+    }
+
     /// The checkpoint file holding these weights.
     pub fn file(self) -> &'static str {
         match self {

@@ -146,6 +146,19 @@ pub enum TrainError {
     Backend(String),
 }
 
+/// Writes `bytes` to `path` atomically (a temporary name, then a rename), the error naming the file.
+pub fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<(), TrainError> {
+    avdc_checkpoints::atomic::write_atomic(path, bytes).map_err(|source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// The first 16 hex digits of a digest, for messages and tables.
+pub fn short_digest(digest: &str) -> &str {
+    &digest[..16.min(digest.len())]
+}
+
 impl TrainError {
     /// The process exit code for this error: 3 when the run is locked by another process, 2 for a value out of
     /// range or a `--run`/`--out` folder that is not the tool's own, else 1.

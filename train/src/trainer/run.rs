@@ -160,12 +160,7 @@ pub fn save_config(run: &Path, cfg: &RunConfig) -> Result<(), TrainError> {
         "# Resolved config of this run (written by avdc-train; edit only the keys --resume may change).\n{}",
         cfg.to_toml()?
     );
-    avdc_checkpoints::atomic::write_atomic(&run.join("config.toml"), text.as_bytes()).map_err(
-        |source| TrainError::Io {
-            path: run.join("config.toml"),
-            source,
-        },
-    )
+    super::write_file(&run.join("config.toml"), text.as_bytes())
 }
 
 fn tensor4(data: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
@@ -417,8 +412,8 @@ fn resume(
         return Err(mismatch(format!(
             "data.path {} holds other videos than the run was trained on (videos digest {} here, {} in {}); point data.path at the run's dataset, or fine-tune from this run with avdc-finetune",
             cfg.data.path.display(),
-            short(&inputs.dataset),
-            short(&st.dataset),
+            super::short_digest(&inputs.dataset),
+            super::short_digest(&st.dataset),
             ck.info.path.display()
         )));
     }
@@ -614,9 +609,4 @@ impl Timing {
             + 1.0;
         need <= budget.as_secs_f64()
     }
-}
-
-/// The first 16 hex digits of a digest, for messages.
-fn short(digest: &str) -> &str {
-    &digest[..16.min(digest.len())]
 }

@@ -292,8 +292,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         reason: e.to_string(),
     })?;
     text.push('\n');
-    avdc_checkpoints::atomic::write_atomic(&record_path, text.as_bytes())
-        .map_err(io(&record_path))?;
+    super::write_file(&record_path, text.as_bytes())?;
     Ok(SampleFiles {
         gif,
         png,

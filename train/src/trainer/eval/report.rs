@@ -61,10 +61,7 @@ pub fn markdown(r: &EvalReport) -> String {
     s += &format!(
         "- checkpoint `{}`, {} weights\n",
         r.checkpoint.display(),
-        match r.weights {
-            crate::trainer::load::WeightsChoice::Ema => "EMA",
-            crate::trainer::load::WeightsChoice::Online => "online",
-        }
+        r.weights.label()
     );
     s += &format!(
         "- sampler {} {} steps (of {}), eta {}, guidance {}; noise seed {}, batch {}\n",
@@ -81,7 +78,7 @@ pub fn markdown(r: &EvalReport) -> String {
         r.n,
         r.data.display(),
         r.eval_set.videos,
-        &r.eval_set.digest[..16.min(r.eval_set.digest.len())],
+        crate::trainer::short_digest(&r.eval_set.digest),
         r.seeds.clips
     );
     s += &format!("- text encoder: {}\n\n", r.text_encoder);
@@ -97,13 +94,6 @@ the definitions.\n";
     s
 }
 
-fn write(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
-    avdc_checkpoints::atomic::write_atomic(path, bytes).map_err(|source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
 /// Writes `DIR/step-<N>.json` and `.md`.
 pub fn write_report(out: &Path, r: &EvalReport) -> Result<(PathBuf, PathBuf), TrainError> {
     std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
@@ -111,9 +101,9 @@ pub fn write_report(out: &Path, r: &EvalReport) -> Result<(PathBuf, PathBuf), Tr
         source,
     })?;
     let json = out.join(format!("{}.json", stem(r.step)));
-    write(&json, to_json(r).as_bytes())?;
+    crate::trainer::write_file(&json, to_json(r).as_bytes())?;
     let md = out.join(format!("{}.md", stem(r.step)));
-    write(&md, markdown(r).as_bytes())?;
+    crate::trainer::write_file(&md, markdown(r).as_bytes())?;
     Ok((json, md))
 }
 

@@ -271,12 +271,7 @@ impl EvalSet {
                 source,
             })?;
         }
-        avdc_checkpoints::atomic::write_atomic(path, text.as_bytes()).map_err(|source| {
-            TrainError::Io {
-                path: path.to_path_buf(),
-                source,
-            }
-        })
+        crate::trainer::write_file(path, text.as_bytes())
     }
 
     /// Refuses a dataset that is not the one the set was drawn from (another videos digest, or a clip whose
@@ -294,9 +289,9 @@ impl EvalSet {
                 format!(
                     "drawn from another dataset: its videos digest is {}, {} has {} ({} videos here, {} in the set's); \
 evaluate on the dataset the set was made from, or make a set of this one with `avdc-data eval-set`",
-                    short(&self.dataset.videos_digest),
+                    crate::trainer::short_digest(&self.dataset.videos_digest),
                     data_path.display(),
-                    short(&digest),
+                    crate::trainer::short_digest(&digest),
                     ds.len(),
                     self.dataset.videos
                 ),
@@ -335,8 +330,8 @@ evaluate on the dataset the set was made from, or make a set of this one with `a
                 "{} holds the set's videos, stored differently (shards digest {} here, {} when the set was made): \
 re-encoded frames can change the scores",
                 data_path.display(),
-                short(&here),
-                short(&self.dataset.shards_digest)
+                crate::trainer::short_digest(&here),
+                crate::trainer::short_digest(&self.dataset.shards_digest)
             ));
         }
         Ok(warnings)
@@ -470,8 +465,4 @@ pub struct ClipBatch {
     pub x_cond_shape: [usize; 4],
     /// Task texts.
     pub tasks: Vec<String>,
-}
-
-fn short(d: &str) -> &str {
-    &d[..16.min(d.len())]
 }

@@ -183,7 +183,7 @@ fn write_csv(path: &Path, rows: &BTreeMap<u64, Vec<String>>) -> Result<(), Train
         s.push_str(r);
         s.push('\n');
     }
-    avdc_checkpoints::atomic::write_atomic(path, s.as_bytes()).map_err(io(path))
+    crate::trainer::write_file(path, s.as_bytes())
 }
 
 fn plots(out: &Path, rows: &BTreeMap<u64, Vec<String>>) -> Result<Vec<PathBuf>, TrainError> {
@@ -223,17 +223,8 @@ fn plots(out: &Path, rows: &BTreeMap<u64, Vec<String>>) -> Result<Vec<PathBuf>, 
             series,
             log_y: false,
         };
-        let svg = out.join(format!("eval-sweep-{family}.svg"));
-        avdc_checkpoints::atomic::write_atomic(&svg, plot.to_svg().as_bytes()).map_err(io(&svg))?;
-        let png = out.join(format!("eval-sweep-{family}.png"));
-        let mut bytes = Vec::new();
-        plot.to_png()
-            .write_to(
-                &mut std::io::Cursor::new(&mut bytes),
-                image::ImageFormat::Png,
-            )
-            .map_err(|e| io(&png)(std::io::Error::other(e)))?;
-        avdc_checkpoints::atomic::write_atomic(&png, &bytes).map_err(io(&png))?;
+        let stem = out.join(format!("eval-sweep-{family}"));
+        let (png, svg) = plot.write(&stem).map_err(io(&stem))?;
         files.push(png);
         files.push(svg);
     }
@@ -265,7 +256,7 @@ fn check_settings(out: &Path, want: &SweepSettings) -> Result<(), TrainError> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             let mut s = serde_json::to_string_pretty(want).unwrap_or_default();
             s.push('\n');
-            avdc_checkpoints::atomic::write_atomic(&path, s.as_bytes()).map_err(io(&path))
+            crate::trainer::write_file(&path, s.as_bytes())
         }
         Err(e) => Err(io(&path)(e)),
     }
