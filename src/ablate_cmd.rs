@@ -1,11 +1,11 @@
-//! `avdc-ablate`: the front end of [`avdc_train::trainer::ablate`]. The arms' configs are resolved here, at the
+//! `avdc-ablate`: the front end of [`avdc_train::ablate`]. The arms' configs are resolved here, at the
 //! command line: the preset with `--set`, the arm's own setting, then that arm's `--arm-set`s.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
 
+use avdc_train::ablate::{AblateOptions, Ablation, Arm, ablate};
 use avdc_train::trainer::RunConfig;
-use avdc_train::trainer::ablate::{AblateOptions, Ablation, Arm, ablate};
 use avdc_train::trainer::config::SamplingSteps;
 
 use crate::cli::{HELP, RunFlags, command_line};

@@ -23,7 +23,7 @@ pub struct DeviceFlag {
 impl DeviceFlag {
     /// The device (the name was checked when the arguments were parsed).
     pub fn device(&self) -> anyhow::Result<Device> {
-        Ok(avdc_train::trainer::parse_device(&self.device)?)
+        Ok(avdc_train::device::parse_device(&self.device)?)
     }
 }
 
@@ -48,8 +48,8 @@ pub struct SamplingFlags {
     #[arg(long, value_parser = guidance_arg)]
     pub guidance: Option<f64>,
     /// Which weights: the EMA ones (what the original samples with) or the online ones.
-    #[arg(long, value_enum, default_value_t = avdc_train::trainer::load::WeightsChoice::Ema)]
-    pub weights: avdc_train::trainer::load::WeightsChoice,
+    #[arg(long, value_enum, default_value_t = avdc_train::checkpoint::WeightsChoice::Ema)]
+    pub weights: avdc_train::checkpoint::WeightsChoice,
     /// Overrides of the run's saved config: where its data and text-encoder files are now (a run folder
     /// that moved), `sample.*`.
     #[command(flatten)]
@@ -95,7 +95,7 @@ impl RunFlags {
 
 /// A `--device` value this build can run (the error names the feature to build with).
 fn device_arg(s: &str) -> Result<String, String> {
-    avdc_train::trainer::parse_device(s)
+    avdc_train::device::parse_device(s)
         .map(|_| s.trim().to_string())
         .map_err(|e| e.to_string())
 }

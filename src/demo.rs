@@ -9,11 +9,11 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow};
 use avdc_datasets::Dataset;
+use avdc_train::checkpoint::WeightsChoice;
+use avdc_train::eval::{EvalOptions, EvalReport, evaluate};
 use avdc_train::report::{Plot, Series};
-use avdc_train::trainer::eval::{EvalOptions, EvalReport, evaluate};
-use avdc_train::trainer::load::WeightsChoice;
+use avdc_train::sample::{SampleOptions, sample};
 use avdc_train::trainer::metrics::read_losses;
-use avdc_train::trainer::sample::{SampleOptions, sample};
 use avdc_train::trainer::{RunConfig, StopFlag, TrainOptions, train};
 use serde::Serialize;
 

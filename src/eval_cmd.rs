@@ -1,19 +1,19 @@
-//! `avdc-eval`: the front end of [`avdc_train::trainer::eval`]. Its own module so that the evaluation's flags,
+//! `avdc-eval`: the front end of [`avdc_train::eval`]. Its own module so that the evaluation's flags,
 //! reports and tables live in one place, apart from the training tools.
 //!
 //! One checkpoint: the report goes to `OUT/step-<N>.json` and `OUT/step-<N>.md` (OUT defaults to `RUN/eval`)
 //! and, with `--json`, to stdout; the clips are `--eval-set`, else `OUT/eval-set.json`, else drawn and written
 //! there. `--checkpoints` sweeps a run's kept checkpoints into the same folder
-//! ([`avdc_train::trainer::eval::sweep`]).
+//! ([`avdc_train::eval::sweep`]).
 
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use avdc_train::trainer::ablate::EvalPoint;
-use avdc_train::trainer::eval::metrics::{definitions_help, fmt_value};
-use avdc_train::trainer::eval::report::evaluate_into;
-use avdc_train::trainer::eval::sweep::{Selection, SweepOptions, sweep};
-use avdc_train::trainer::eval::{EvalOptions, EvalReport};
+use avdc_train::ablate::EvalPoint;
+use avdc_train::eval::metrics::{definitions_help, fmt_value};
+use avdc_train::eval::report::evaluate_into;
+use avdc_train::eval::sweep::{Selection, SweepOptions, sweep};
+use avdc_train::eval::{EvalOptions, EvalReport};
 
 use crate::cli::{HELP, SamplingFlags, positive_arg};
 use crate::exit;
@@ -170,7 +170,7 @@ pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
         }
         let (r, files) = evaluate_into(&opts, &out)?;
         if a.json {
-            print!("{}", avdc_train::trainer::eval::report::to_json(&r));
+            print!("{}", avdc_train::eval::report::to_json(&r));
             eprintln!(
                 "avdc-eval: wrote {} and {}{}",
                 files.json.display(),

@@ -53,7 +53,8 @@ pub struct Locked(pub String);
 pub fn exit_code(err: &anyhow::Error) -> i32 {
     use avdc_checkpoints::LockError;
     use avdc_ingest::pipeline::IngestError;
-    use avdc_train::trainer::{DeviceError, TrainError};
+    use avdc_train::device::DeviceError;
+    use avdc_train::trainer::TrainError;
     for cause in err.chain() {
         if let Some(e) = cause.downcast_ref::<TrainError>() {
             return e.exit_code();

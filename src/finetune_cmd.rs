@@ -3,8 +3,8 @@
 use std::ffi::OsString;
 use std::path::PathBuf;
 
+use avdc_train::checkpoint::WeightsChoice;
 use avdc_train::trainer::RunConfig;
-use avdc_train::trainer::load::WeightsChoice;
 
 use crate::cli::{HELP, RunFlags};
 use crate::exit;
@@ -52,7 +52,7 @@ pub fn run_finetune(args: impl IntoIterator<Item = OsString>) -> i32 {
             Some(p) => Some(RunConfig::load(p, &a.flags.set.sets)?),
             None if a.flags.set.sets.is_empty() => None,
             None => {
-                let src = avdc_train::trainer::load::open_checkpoint(
+                let src = avdc_train::checkpoint::open_checkpoint(
                     &a.from,
                     a.weights,
                     &[],

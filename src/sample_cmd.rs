@@ -1,10 +1,10 @@
-//! `avdc-sample`: the front end of [`avdc_train::trainer::sample`], in its own module beside `avdc-eval`'s:
+//! `avdc-sample`: the front end of [`avdc_train::sample`], in its own module beside `avdc-eval`'s:
 //! `--n K` draws (seeds `--seed` to `--seed + K − 1`) of one first frame and text as a grid PNG and GIF.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use avdc_train::trainer::sample::{SampleOptions, sample};
+use avdc_train::sample::{SampleOptions, sample};
 
 use crate::cli::{HELP, SamplingFlags, positive_arg};
 use crate::exit;

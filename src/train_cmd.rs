@@ -5,7 +5,8 @@ use std::ffi::OsString;
 use std::path::PathBuf;
 
 use anyhow::{Context, anyhow};
-use avdc_train::trainer::{RunConfig, StopReason, TrainOutcome, bench, train};
+use avdc_train::bench;
+use avdc_train::trainer::{RunConfig, StopReason, TrainOutcome, train};
 
 use crate::cli::{DeviceFlag, HELP, RunFlags, SetFlags, positive_arg};
 use crate::exit;
@@ -169,7 +170,7 @@ pub fn run_train(args: impl IntoIterator<Item = OsString>) -> i32 {
             set,
         }) => {
             let cfg = RunConfig::load(&config, &set.sets)?;
-            let r = avdc_train::trainer::import::import_avdc(&file, cfg, &out)
+            let r = avdc_train::import::import_avdc(&file, cfg, &out)
                 .with_context(|| format!("importing {}", file.display()))?;
             println!(
                 "{}: imported step {} ({} tensors, EMA + online + Adam) into {}",

@@ -23,4 +23,4 @@ pub mod tensors;
 
 pub use lock::{LockError, LockHolder, RunLock};
 pub use store::{CheckpointInfo, CheckpointStore, LoadedCheckpoint, Retention, StoreError};
-pub use tensors::{NamedTensor, TensorError, TensorFile};
+pub use tensors::{FileTensor, TensorError, TensorFile};

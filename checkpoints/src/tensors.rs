@@ -37,19 +37,19 @@ impl TensorData {
     }
 }
 
-/// One named tensor.
+/// One tensor of a safetensors file (its name is its key in [`TensorFile`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct NamedTensor {
+pub struct FileTensor {
     /// Shape (row-major).
     pub shape: Vec<usize>,
     /// Elements, `shape.iter().product()` of them.
     pub data: TensorData,
 }
 
-impl NamedTensor {
+impl FileTensor {
     /// An f32 tensor.
-    pub fn f32(shape: Vec<usize>, data: Vec<f32>) -> NamedTensor {
-        NamedTensor {
+    pub fn f32(shape: Vec<usize>, data: Vec<f32>) -> FileTensor {
+        FileTensor {
             shape,
             data: TensorData::F32(data),
         }
@@ -110,7 +110,7 @@ pub enum TensorError {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct TensorFile {
     /// Tensors by name.
-    pub tensors: BTreeMap<String, NamedTensor>,
+    pub tensors: BTreeMap<String, FileTensor>,
     /// `__metadata__` entries.
     pub metadata: BTreeMap<String, String>,
 }
@@ -123,11 +123,11 @@ impl TensorFile {
         shape: Vec<usize>,
         data: Vec<f32>,
     ) -> Result<(), TensorError> {
-        self.insert(name, NamedTensor::f32(shape, data))
+        self.insert(name, FileTensor::f32(shape, data))
     }
 
     /// Adds a tensor, checking its element count.
-    pub fn insert(&mut self, name: &str, t: NamedTensor) -> Result<(), TensorError> {
+    pub fn insert(&mut self, name: &str, t: FileTensor) -> Result<(), TensorError> {
         let expected: usize = t.shape.iter().product();
         if expected != t.data.len() {
             return Err(TensorError::ShapeMismatch {
@@ -240,7 +240,7 @@ impl TensorFile {
             };
             out.tensors.insert(
                 name.to_string(),
-                NamedTensor {
+                FileTensor {
                     shape: view.shape().to_vec(),
                     data,
                 },

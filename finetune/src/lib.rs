@@ -9,8 +9,8 @@
 
 use std::path::PathBuf;
 
+use avdc_train::checkpoint::{WeightsChoice, open_checkpoint};
 use avdc_train::trainer::config::Provenance;
-use avdc_train::trainer::load::{WeightsChoice, open_checkpoint};
 use avdc_train::trainer::{
     RunConfig, RunConfigError, TrainError, TrainOptions, TrainOutcome, train,
 };

@@ -1,5 +1,5 @@
 //! `avdc-data eval-set DATASET --config PRESET --count N --seed S --out set.json [--videos holdout|all]`:
-//! freezes which clips an evaluation scores ([`avdc_train::trainer::eval::set`]): the first N clips of the
+//! freezes which clips an evaluation scores ([`avdc_train::eval::set`]): the first N clips of the
 //! evaluation order of the preset's held-out videos (or of all videos), drawn with the preset's sampler and
 //! preprocessing and seed S, written with the dataset's digest. `avdc-eval --eval-set set.json` scores exactly
 //! those clips and refuses a dataset with other videos.
@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Context;
+use avdc_train::eval::set::{EvalSet, VideoChoice, select_videos};
 use avdc_train::trainer::RunConfig;
-use avdc_train::trainer::eval::set::{EvalSet, VideoChoice, select_videos};
 
 use crate::exit;
 

@@ -147,7 +147,7 @@ fn eval_sets_are_deterministic_match_the_loader_and_refuse_another_dataset() {
     let ds = Arc::new(avdc_datasets::Dataset::open(&dataset()).unwrap());
     let cfg = avdc_train::trainer::RunConfig::load_saved(&trained_run().join("config.toml"), &[])
         .unwrap();
-    let set = avdc_train::trainer::eval::set::EvalSet::read(&a).unwrap();
+    let set = avdc_train::eval::set::EvalSet::read(&a).unwrap();
     let videos = avdc_train::trainer::data::holdout_videos(ds.len(), cfg.data.holdout_every);
     let loader =
         avdc_train::trainer::data::eval_batches(Arc::clone(&ds), &cfg, videos, 3, 1, true, 5)
@@ -250,7 +250,7 @@ fn eval_report_is_byte_stable_with_every_metric_and_a_table() {
     );
     assert!(r["metrics"]["ssim"].as_str().unwrap().contains("11x11"));
     // The set the report names is the file written beside it, with the digest it cites.
-    let set = avdc_train::trainer::eval::set::EvalSet::read(&out.join("eval-set.json")).unwrap();
+    let set = avdc_train::eval::set::EvalSet::read(&out.join("eval-set.json")).unwrap();
     assert_eq!(r["eval_set"]["digest"], set.digest());
     assert_eq!(r["n"], 4);
     assert_eq!(r["mse_mean"], r["overall"]["mse_last"]["mean"]);

@@ -16,7 +16,7 @@ use crate::train_support;
 use std::path::Path;
 
 use avdc_checkpoints::tensors::{TensorData, TensorFile};
-use avdc_train::trainer::load::{WeightsChoice, open_checkpoint};
+use avdc_train::checkpoint::{WeightsChoice, open_checkpoint};
 use burn::tensor::{Device, Int, Tensor, TensorData as BurnData};
 use train_support::*;
 

@@ -21,7 +21,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, FloatDType, Tensor, TensorData};
 
 use crate::kernels::adam::StepConsts;
-use crate::model::NamedTensor;
+use crate::model::HostTensor;
 use crate::model::load::KeyPath;
 
 /// The optimizer settings; defaults are the original's (`docs/reference.md#optimizer`).
@@ -107,7 +107,7 @@ pub fn torch_lerp(start: Tensor<1>, end: Tensor<1>, weight: f32) -> Tensor<1> {
     }
 }
 
-fn host(name: &str, t: Tensor<1>, shape: Vec<usize>) -> Result<NamedTensor, OptimError> {
+fn host(name: &str, t: Tensor<1>, shape: Vec<usize>) -> Result<HostTensor, OptimError> {
     let data = t
         .into_data()
         .convert::<f32>()
@@ -116,7 +116,7 @@ fn host(name: &str, t: Tensor<1>, shape: Vec<usize>) -> Result<NamedTensor, Opti
             name: name.to_string(),
             reason: format!("{e:?}"),
         })?;
-    Ok(NamedTensor { shape, data })
+    Ok(HostTensor { shape, data })
 }
 
 /// What global clipping did ([`clip_grad_norm`]).
@@ -250,7 +250,7 @@ impl ModuleVisitor for GradCollector<'_> {
 pub fn named_grads<M: Module>(
     module: &M,
     grads: &GradientsParams,
-) -> Result<BTreeMap<String, NamedTensor>, OptimError> {
+) -> Result<BTreeMap<String, HostTensor>, OptimError> {
     let mut c = GradCollector {
         path: KeyPath::default(),
         grads,
@@ -288,9 +288,9 @@ pub struct AdamParamRecord {
     /// torch's per-parameter `step` (number of updates applied).
     pub step: u64,
     /// First moment `exp_avg`, same shape as the parameter.
-    pub exp_avg: NamedTensor,
+    pub exp_avg: HostTensor,
     /// Second moment `exp_avg_sq`, same shape as the parameter.
-    pub exp_avg_sq: NamedTensor,
+    pub exp_avg_sq: HostTensor,
 }
 
 /// Adam with torch's arithmetic and state by parameter name.
@@ -526,8 +526,7 @@ impl Adam {
                 }
             }
             let n = r.exp_avg.data.len();
-            let load =
-                |t: NamedTensor| Tensor::<1>::from_data(TensorData::new(t.data, [n]), device);
+            let load = |t: HostTensor| Tensor::<1>::from_data(TensorData::new(t.data, [n]), device);
             state.insert(
                 name,
                 AdamParamState {
@@ -657,11 +656,11 @@ mod tests {
             let n = shape.iter().product();
             AdamParamRecord {
                 step: 1,
-                exp_avg: NamedTensor {
+                exp_avg: HostTensor {
                     shape: shape.clone(),
                     data: vec![0.0; n],
                 },
-                exp_avg_sq: NamedTensor {
+                exp_avg_sq: HostTensor {
                     shape,
                     data: vec![0.0; n],
                 },

@@ -1,4 +1,4 @@
-//! [`FactorizedConvOps`] for flex (the slice kernels of [`super::cpu`]) and for autodiff over any
+//! [`FusedOps`] for flex (the slice kernels of [`super::cpu`]) and for autodiff over any
 //! backend that implements it (the backward passes registered as burn autodiff steps).
 
 use burn::backend::autodiff::Autodiff;
@@ -11,7 +11,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{AutodiffBackend, Backend, Flex, TensorMetadata};
 use burn::tensor::{DType, TensorData};
 
-use super::FactorizedConvOps;
+use super::FusedOps;
 use super::act;
 use super::adam;
 use super::cpu::{self, SpatialShape, TemporalShape};
@@ -88,7 +88,7 @@ fn temporal_shape(x: &FlexTensor, w: &FlexTensor) -> TemporalShape {
     }
 }
 
-impl FactorizedConvOps for Flex {
+impl FusedOps for Flex {
     fn spatial_conv(
         x: FlexTensor,
         weight: FlexTensor,
@@ -321,7 +321,7 @@ enum Kind {
 #[derive(Debug)]
 struct ConvBackward;
 
-impl<B: Backend + FactorizedConvOps> Backward<B, 3> for ConvBackward {
+impl<B: Backend + FusedOps> Backward<B, 3> for ConvBackward {
     type State = (Kind, FloatTensor<B>, FloatTensor<B>);
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
@@ -345,7 +345,7 @@ impl<B: Backend + FactorizedConvOps> Backward<B, 3> for ConvBackward {
     }
 }
 
-fn tracked<B: Backend + FactorizedConvOps, C: CheckpointStrategy>(
+fn tracked<B: Backend + FusedOps, C: CheckpointStrategy>(
     kind: Kind,
     x: FloatTensor<Autodiff<B, C>>,
     weight: FloatTensor<Autodiff<B, C>>,
@@ -386,7 +386,7 @@ fn untracked<B: Backend, C: CheckpointStrategy>((dx, dw, db): Grads3<B>) -> Grad
 #[derive(Debug)]
 struct SiluBackward;
 
-impl<B: Backend + FactorizedConvOps> Backward<B, 1> for SiluBackward {
+impl<B: Backend + FusedOps> Backward<B, 1> for SiluBackward {
     type State = FloatTensor<B>;
 
     fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
@@ -401,7 +401,7 @@ impl<B: Backend + FactorizedConvOps> Backward<B, 1> for SiluBackward {
 #[derive(Debug)]
 struct GroupNormBackward;
 
-impl<B: Backend + FactorizedConvOps> Backward<B, 3> for GroupNormBackward {
+impl<B: Backend + FusedOps> Backward<B, 3> for GroupNormBackward {
     /// `(x, weight, mean, rstd, groups)`.
     type State = (
         FloatTensor<B>,
@@ -428,7 +428,7 @@ impl<B: Backend + FactorizedConvOps> Backward<B, 3> for GroupNormBackward {
     }
 }
 
-impl<B: Backend + FactorizedConvOps, C: CheckpointStrategy> FactorizedConvOps for Autodiff<B, C> {
+impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
     fn group_norm(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,

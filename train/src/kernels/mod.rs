@@ -26,9 +26,10 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, DispatchDevice, backend_extension};
 use burn::tensor::{DType, Device, Tensor};
 
-/// The factorized-conv kernels. Shapes as in [`cpu`]; `stride` is the spatial stride.
+/// The fused kernels of the CPU path: the factorized convs, SiLU, GroupNorm, the Adam step and the gradient
+/// norm. Shapes as in [`cpu`]; `stride` is the spatial stride.
 #[backend_extension(Flex, Autodiff)]
-pub trait FactorizedConvOps: Backend {
+pub trait FusedOps: Backend {
     /// Per-frame k×k conv: `x [B, Ci, F, H, W]`, `weight [Co, Ci, k, k]`, `bias [Co]`.
     fn spatial_conv(
         x: FloatTensor<Self>,
@@ -37,7 +38,7 @@ pub trait FactorizedConvOps: Backend {
         stride: usize,
     ) -> FloatTensor<Self>;
 
-    /// Gradients `(dx, dweight, dbias)` of [`FactorizedConvOps::spatial_conv`] for `grad`;
+    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::spatial_conv`] for `grad`;
     /// `dx` is an empty tensor unless `need_dx`.
     fn spatial_conv_backward(
         x: FloatTensor<Self>,
@@ -54,7 +55,7 @@ pub trait FactorizedConvOps: Backend {
         bias: FloatTensor<Self>,
     ) -> FloatTensor<Self>;
 
-    /// Gradients `(dx, dweight, dbias)` of [`FactorizedConvOps::temporal_conv`] for `grad`;
+    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::temporal_conv`] for `grad`;
     /// `dx` is an empty tensor unless `need_dx`.
     fn temporal_conv_backward(
         x: FloatTensor<Self>,
@@ -66,7 +67,7 @@ pub trait FactorizedConvOps: Backend {
     /// SiLU `x·σ(x)`, any shape.
     fn silu(x: FloatTensor<Self>) -> FloatTensor<Self>;
 
-    /// Gradient of [`FactorizedConvOps::silu`] at `x` for the output gradient `grad`.
+    /// Gradient of [`FusedOps::silu`] at `x` for the output gradient `grad`.
     fn silu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
 
     /// One Adam step ([`adam::step`]) on flat tensors of one length (`grad`: any shape of that
@@ -92,7 +93,7 @@ pub trait FactorizedConvOps: Backend {
         eps: f64,
     ) -> FloatTensor<Self>;
 
-    /// [`FactorizedConvOps::group_norm`] and its statistics: `(y, mean, rstd)`, `[N·groups]` each.
+    /// [`FusedOps::group_norm`] and its statistics: `(y, mean, rstd)`, `[N·groups]` each.
     fn group_norm_with_stats(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -101,7 +102,7 @@ pub trait FactorizedConvOps: Backend {
         eps: f64,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
-    /// Gradients `(dx, dweight, dbias)` of [`FactorizedConvOps::group_norm`] ([`norm::backward`]).
+    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::group_norm`] ([`norm::backward`]).
     fn group_norm_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -128,24 +129,22 @@ pub fn is_supported(device: &Device, dtype: DType) -> bool {
 /// Per-frame k×k conv, padding k/2, spatial stride `stride`:
 /// `x [B, Ci, F, H, W]` → `[B, Co, F, Ho, Wo]`. Only where [`is_supported`].
 pub fn spatial_conv(x: Tensor<5>, weight: Tensor<4>, bias: Tensor<1>, stride: usize) -> Tensor<5> {
-    Tensor::from_dispatch(
-        <burn::backend::Dispatch as FactorizedConvOps>::spatial_conv(
-            x.into_dispatch(),
-            weight.into_dispatch(),
-            bias.into_dispatch(),
-            stride,
-        ),
-    )
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::spatial_conv(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+        stride,
+    ))
 }
 
 /// SiLU `x·σ(x)` with a vectorised exp ([`act`]). Only where [`is_supported`].
 pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::silu(
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::silu(
         x.into_dispatch(),
     ))
 }
 
-/// [`FactorizedConvOps::adam_step`] on flat `[n]` tensors and a gradient of any shape with `n`
+/// [`FusedOps::adam_step`] on flat `[n]` tensors and a gradient of any shape with `n`
 /// elements (in its own layout: a transposed one is read in place): `(param, exp_avg, exp_avg_sq)`.
 /// Only where [`is_supported`]; inputs must be untracked (no autodiff graph).
 pub fn adam_step<const D: usize>(
@@ -155,7 +154,7 @@ pub fn adam_step<const D: usize>(
     exp_avg_sq: Tensor<1>,
     consts: adam::StepConsts,
 ) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
-    let (p, m, v) = <burn::backend::Dispatch as FactorizedConvOps>::adam_step(
+    let (p, m, v) = <burn::backend::Dispatch as FusedOps>::adam_step(
         param.into_dispatch(),
         grad.into_dispatch(),
         exp_avg.into_dispatch(),
@@ -171,7 +170,7 @@ pub fn adam_step<const D: usize>(
 
 /// `‖x‖₂` of any tensor in f64, rounded once ([`adam::l2_norm`]). Only where [`is_supported`].
 pub fn l2_norm<const D: usize>(x: Tensor<D>) -> Tensor<1> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::l2_norm(
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::l2_norm(
         x.into_dispatch(),
     ))
 }
@@ -186,7 +185,7 @@ pub fn group_norm<const D: usize>(
     groups: usize,
     eps: f64,
 ) -> Tensor<D> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as FactorizedConvOps>::group_norm(
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::group_norm(
         x.into_dispatch(),
         weight.into_dispatch(),
         bias.into_dispatch(),
@@ -198,13 +197,11 @@ pub fn group_norm<const D: usize>(
 /// Per-pixel conv over frames, zero padding kt/2: `x [B, C, F, H, W]` → same shape.
 /// Only where [`is_supported`].
 pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor<5> {
-    Tensor::from_dispatch(
-        <burn::backend::Dispatch as FactorizedConvOps>::temporal_conv(
-            x.into_dispatch(),
-            weight.into_dispatch(),
-            bias.into_dispatch(),
-        ),
-    )
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::temporal_conv(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+    ))
 }
 
 /// Runs `f` in a rayon pool of `threads` threads: the kernels read the pool's size to choose their split, so

@@ -23,7 +23,7 @@ use safetensors::{Dtype, SafeTensors};
 
 /// A host-side float32 tensor with its shape (row-major).
 #[derive(Debug, Clone, PartialEq)]
-pub struct NamedTensor {
+pub struct HostTensor {
     /// Dimensions.
     pub shape: Vec<usize>,
     /// `shape.iter().product()` values.
@@ -161,13 +161,13 @@ pub fn param_infos<M: Module>(module: &M) -> Vec<ParamInfo> {
 /// Where the loader takes tensors from.
 trait TensorSource {
     /// Removes and converts the tensor stored under `key`, if any.
-    fn take(&mut self, key: &str) -> Option<Result<NamedTensor, WeightsError>>;
+    fn take(&mut self, key: &str) -> Option<Result<HostTensor, WeightsError>>;
     /// Keys starting with `prefix` that were not taken, sorted.
     fn leftover(&self, prefix: &str) -> Vec<String>;
 }
 
-impl TensorSource for HashMap<String, NamedTensor> {
-    fn take(&mut self, key: &str) -> Option<Result<NamedTensor, WeightsError>> {
+impl TensorSource for HashMap<String, HostTensor> {
+    fn take(&mut self, key: &str) -> Option<Result<HostTensor, WeightsError>> {
         self.remove(key).map(Ok)
     }
     fn leftover(&self, prefix: &str) -> Vec<String> {
@@ -187,11 +187,11 @@ struct SafetensorsSource<'a> {
 }
 
 impl TensorSource for SafetensorsSource<'_> {
-    fn take(&mut self, key: &str) -> Option<Result<NamedTensor, WeightsError>> {
+    fn take(&mut self, key: &str) -> Option<Result<HostTensor, WeightsError>> {
         let view = self.file.tensor(key).ok()?;
         self.taken.insert(key.to_string());
         Some(
-            decode_floats(key, view.dtype(), view.data()).map(|data| NamedTensor {
+            decode_floats(key, view.dtype(), view.data()).map(|data| HostTensor {
                 shape: view.shape().to_vec(),
                 data,
             }),
@@ -342,7 +342,7 @@ fn load_from<M: Module, S: TensorSource>(
 /// wrongly shaped tensors are errors (the first one in module order; unexpected keys last).
 pub fn load_tensors<M: Module>(
     module: M,
-    mut tensors: HashMap<String, NamedTensor>,
+    mut tensors: HashMap<String, HostTensor>,
     prefix: &str,
 ) -> Result<M, WeightsError> {
     load_from(module, &mut tensors, prefix)
@@ -371,7 +371,7 @@ pub fn load_safetensors<M: Module>(
 
 struct Exporter {
     path: KeyPath,
-    out: BTreeMap<String, NamedTensor>,
+    out: BTreeMap<String, HostTensor>,
     error: Option<WeightsError>,
 }
 
@@ -391,7 +391,7 @@ impl ModuleVisitor for Exporter {
         let shape = tensor.dims().to_vec();
         match tensor.into_data().try_into_vec_as::<f32>() {
             Ok(data) => {
-                self.out.insert(name, NamedTensor { shape, data });
+                self.out.insert(name, HostTensor { shape, data });
             }
             Err(e) => {
                 self.error = Some(WeightsError::Readback {
@@ -404,9 +404,7 @@ impl ModuleVisitor for Exporter {
 }
 
 /// Every parameter of `module` by state-dict key (no prefix), read back as f32.
-pub fn export_tensors<M: Module>(
-    module: &M,
-) -> Result<BTreeMap<String, NamedTensor>, WeightsError> {
+pub fn export_tensors<M: Module>(module: &M) -> Result<BTreeMap<String, HostTensor>, WeightsError> {
     let mut exporter = Exporter {
         path: KeyPath::default(),
         out: BTreeMap::new(),
@@ -422,7 +420,7 @@ pub fn export_tensors<M: Module>(
 struct GradExporter<'g> {
     path: KeyPath,
     grads: &'g burn::tensor::Gradients,
-    out: BTreeMap<String, NamedTensor>,
+    out: BTreeMap<String, HostTensor>,
     error: Option<WeightsError>,
 }
 
@@ -444,7 +442,7 @@ impl ModuleVisitor for GradExporter<'_> {
         let shape = grad.dims().to_vec();
         match grad.into_data().try_into_vec_as::<f32>() {
             Ok(data) => {
-                self.out.insert(name, NamedTensor { shape, data });
+                self.out.insert(name, HostTensor { shape, data });
             }
             Err(e) => {
                 self.error = Some(WeightsError::Readback {
@@ -461,7 +459,7 @@ impl ModuleVisitor for GradExporter<'_> {
 pub fn export_grads<M: Module>(
     module: &M,
     grads: &burn::tensor::Gradients,
-) -> Result<BTreeMap<String, NamedTensor>, WeightsError> {
+) -> Result<BTreeMap<String, HostTensor>, WeightsError> {
     let mut exporter = GradExporter {
         path: KeyPath::default(),
         grads,
@@ -478,7 +476,7 @@ pub fn export_grads<M: Module>(
 /// Writes `tensors` (keys prefixed with `prefix`) as an F32 safetensors file, atomically: a
 /// temporary file in the same folder, fsync, rename.
 pub fn save_safetensors(
-    tensors: &BTreeMap<String, NamedTensor>,
+    tensors: &BTreeMap<String, HostTensor>,
     prefix: &str,
     path: &Path,
 ) -> Result<(), WeightsError> {

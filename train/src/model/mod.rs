@@ -26,7 +26,7 @@ pub mod wrapper;
 pub use config::{Conditioning, ConfigError, PerceiverConfig, UnetConfig};
 pub use describe::{ModelDescription, ModuleNode, describe, describe_model};
 pub use load::{
-    NamedTensor, ParamInfo, WeightsError, export_grads, export_tensors, load_safetensors,
+    HostTensor, ParamInfo, WeightsError, export_grads, export_tensors, load_safetensors,
     load_tensors, param_infos, save_safetensors,
 };
 pub use unet::{Trace, UNetModel};
@@ -41,7 +41,7 @@ impl AvdcUnet {
     /// AVDC checkpoint dictionaries.
     pub fn load_tensors(
         mut self,
-        tensors: HashMap<String, NamedTensor>,
+        tensors: HashMap<String, HostTensor>,
         prefix: &str,
     ) -> Result<Self, WeightsError> {
         self.unet = load::load_tensors(self.unet, tensors, prefix)?;
@@ -55,7 +55,7 @@ impl AvdcUnet {
     }
 
     /// The UNet's parameters by state-dict key (no prefix), as f32 host tensors.
-    pub fn export_tensors(&self) -> Result<BTreeMap<String, NamedTensor>, WeightsError> {
+    pub fn export_tensors(&self) -> Result<BTreeMap<String, HostTensor>, WeightsError> {
         load::export_tensors(&self.unet)
     }
 

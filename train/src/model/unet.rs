@@ -303,7 +303,7 @@ impl UNetModel {
 
     /// The text conditioning `[B, 4·mc]`: Perceiver over `tokens [B, L, D]`, the projection, the
     /// mean over latents. It depends on the text only, so a sampler can compute it once for all
-    /// its denoising steps ([`crate::trainer::CachedText`]).
+    /// its denoising steps ([`crate::denoise::CachingDenoiser`]).
     pub fn task_embedding(&self, tokens: Tensor<3>, mut trace: Option<&mut Trace>) -> Tensor<2> {
         let (perceiver, proj) = &self.task_attnpool;
         let latents = perceiver.forward(tokens);

@@ -13,8 +13,8 @@ use burn::tensor::Device;
 use super::TrainError;
 use super::config::RunConfig;
 use super::data::{eval_batches, holdout_videos, train_videos};
-use super::generate::generate;
 use crate::diffusion::GaussianDiffusion;
+use crate::generate::generate;
 use crate::model::AvdcUnet;
 use crate::report::{Video, write_gif, write_strip};
 

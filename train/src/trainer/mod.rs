@@ -1,25 +1,17 @@
-//! The trainer: configs, the training loop, checkpoints, milestones and video generation.
+//! The trainer: the run config, the training loop, its checkpoints, milestones and metrics. What runs on a
+//! trained model (evaluation, sampling, ablations, imports, benchmarks) lives beside it in the crate root.
 //!
 //! `docs/reference.md#trainer` (AVDC's `Trainer`, goal_diffusion.py:696-953) for the constants; the parts the
 //! original lacks —
 //! exact resume (RNG and data position), atomic checkpoints, a run lock, time budgets, signal handling, a
 //! held-out split — are documented where they live.
 
-pub mod ablate;
-pub mod bench;
 pub mod config;
 pub mod data;
-pub mod denoise;
-pub mod device;
-pub mod eval;
-pub mod generate;
-pub mod import;
-pub mod load;
 pub mod metrics;
 pub mod milestone;
 pub mod progress;
 pub mod run;
-pub mod sample;
 pub mod signals;
 pub mod state;
 pub mod step;
@@ -28,8 +20,6 @@ pub mod text;
 use std::path::PathBuf;
 
 pub use config::{RunConfig, RunConfigError};
-pub use denoise::CachedText;
-pub use device::{DeviceError, parse_device};
 pub use run::{StopReason, TrainOptions, TrainOutcome, train};
 pub use signals::StopFlag;
 

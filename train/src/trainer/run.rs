@@ -132,7 +132,7 @@ fn resolve_config(opts: &TrainOptions) -> Result<(RunConfig, bool), TrainError> 
             return Err(TrainError::RunExists(opts.run.clone()));
         }
         let base = RunConfig::load_saved(&saved, &[])?;
-        let new = RunConfig::load_saved(&saved, &opts.resume_sets)?;
+        let new = base.with_overrides(&opts.resume_sets)?;
         (Some(base), new)
     } else {
         let c = opts
@@ -254,10 +254,6 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let mut s = match store.load_latest()? {
         Some(ck) => resume(ck, cfg, &unet, &inputs, opts, &mut log)?,
         None => {
-            let mut model = AvdcUnet::new(&unet, &ad, cfg.train.seed)?;
-            if let Some(bytes) = &opts.init_weights {
-                model = state::load_model(model, bytes, "initial weights")?;
-            }
             log.push(format!(
                 "{} run {} ({} videos, text encoder: {}{})",
                 if existed { "restarted" } else { "started" },
@@ -266,16 +262,7 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
                 inputs.text,
                 if cached { ", cached embeddings" } else { "" }
             ));
-            Session {
-                ema: Ema::new(&model, cfg.train.ema.clone()),
-                adam: Adam::new(cfg.train.optimizer.clone()),
-                step: 0,
-                cursor: Cursor::default(),
-                rng: DiffusionRng::new(cfg.train.seed),
-                checkpoint: None,
-                model,
-                cfg,
-            }
+            start(cfg, &unet, opts)?
         }
     };
     // The loader is built before anything is written: a dataset with no training videos is refused here.
@@ -370,6 +357,24 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         reason,
         checkpoint: s.checkpoint,
         last_loss,
+    })
+}
+
+/// A new run at step 0: the seed's weights (or the fine-tuning's initial ones), a fresh Adam and EMA.
+fn start(cfg: RunConfig, unet: &UnetConfig, opts: &TrainOptions) -> Result<Session, TrainError> {
+    let mut model = AvdcUnet::new(unet, &opts.device.clone().autodiff(), cfg.train.seed)?;
+    if let Some(bytes) = &opts.init_weights {
+        model = state::load_model(model, bytes, "initial weights")?;
+    }
+    Ok(Session {
+        ema: Ema::new(&model, cfg.train.ema.clone()),
+        adam: Adam::new(cfg.train.optimizer.clone()),
+        step: 0,
+        cursor: Cursor::default(),
+        rng: DiffusionRng::new(cfg.train.seed),
+        checkpoint: None,
+        model,
+        cfg,
     })
 }
 

@@ -5,14 +5,14 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use avdc_checkpoints::tensors::{NamedTensor as FileTensor, TensorData, TensorFile};
+use avdc_checkpoints::tensors::{FileTensor, TensorData, TensorFile};
 use avdc_datasets::loader::Cursor;
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
 use crate::diffusion::RngState;
 use crate::ema::EmaState;
-use crate::model::{AvdcUnet, NamedTensor};
+use crate::model::{AvdcUnet, HostTensor};
 use crate::optim::{Adam, AdamParamRecord};
 
 /// Checkpoint file names.
@@ -92,14 +92,14 @@ pub fn model_bytes(model: &AvdcUnet) -> Result<Vec<u8>, StateError> {
 }
 
 /// Named f32 tensors of a safetensors file, for [`AvdcUnet::load_tensors`].
-pub fn model_tensors(bytes: &[u8], what: &str) -> Result<HashMap<String, NamedTensor>, StateError> {
+pub fn model_tensors(bytes: &[u8], what: &str) -> Result<HashMap<String, HostTensor>, StateError> {
     let f = TensorFile::from_bytes(bytes, what)?;
     f.tensors
         .into_iter()
         .map(|(name, t)| match t.data {
             TensorData::F32(data) => Ok((
                 name,
-                NamedTensor {
+                HostTensor {
                     shape: t.shape,
                     data,
                 },
@@ -188,14 +188,14 @@ pub fn load_optimizer(
             TensorData::I64(v) if v.len() == 1 => v[0] as u64,
             _ => return Err(content(key, "must be one i64")),
         };
-        let moment = |prefix: &str| -> Result<NamedTensor, StateError> {
+        let moment = |prefix: &str| -> Result<HostTensor, StateError> {
             let k = format!("{prefix}/{name}");
             let t = f.tensors.get(&k).ok_or_else(|| content(&k, "is missing"))?;
             let data = t
                 .as_f32()
                 .ok_or_else(|| content(&k, "must be f32"))?
                 .to_vec();
-            Ok(NamedTensor {
+            Ok(HostTensor {
                 shape: t.shape.clone(),
                 data,
             })

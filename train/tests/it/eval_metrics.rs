@@ -1,4 +1,4 @@
-//! The evaluation's scores (`trainer::eval::metrics`) on the scikit-image reference pairs of
+//! The evaluation's scores (`avdc_train::eval::metrics`) on the scikit-image reference pairs of
 //! `testdata/quality/reference.json`, laid out as the model lays out videos: each clip's per-frame MSE, PSNR
 //! and SSIM must be the reference values, `_last` the last frame's and `_frames` their mean; and the
 //! aggregates' conventions: standard error, `inf` PSNR written as `"inf"` and read back, undefined values
@@ -7,8 +7,8 @@
 //! Why here and not only in `quality`: the evaluation slices frame-major `[3F, H, W]` buffers, clips
 //! predictions and averages over frames and clips; a wrong slice would still pass the single-frame tests.
 
-use avdc_train::trainer::eval::metrics::{ClipScores, MeanErr, Metric, Scores};
-use avdc_train::trainer::eval::sweep::Selection;
+use avdc_train::eval::metrics::{ClipScores, MeanErr, Metric, Scores};
+use avdc_train::eval::sweep::Selection;
 
 struct Pair {
     name: String,

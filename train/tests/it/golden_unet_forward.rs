@@ -17,7 +17,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
-use avdc_train::model::{AvdcUnet, NamedTensor, Trace, UnetConfig, WeightsError};
+use avdc_train::model::{AvdcUnet, HostTensor, Trace, UnetConfig, WeightsError};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
 
@@ -36,7 +36,7 @@ fn read_bytes(file: &str) -> Vec<u8> {
 }
 
 /// Every F32 tensor of a safetensors file.
-fn read_f32(file: &str) -> HashMap<String, NamedTensor> {
+fn read_f32(file: &str) -> HashMap<String, HostTensor> {
     let bytes = read_bytes(file);
     let st = SafeTensors::deserialize(&bytes).expect("valid safetensors");
     st.iter()
@@ -48,7 +48,7 @@ fn read_f32(file: &str) -> HashMap<String, NamedTensor> {
                 .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
                 .collect();
             let shape = v.shape().to_vec();
-            (name.to_string(), NamedTensor { shape, data })
+            (name.to_string(), HostTensor { shape, data })
         })
         .collect()
 }
@@ -66,7 +66,7 @@ fn read_i64(file: &str, name: &str) -> Vec<i64> {
         .collect()
 }
 
-fn tensor<const D: usize>(t: &NamedTensor, device: &Device) -> Tensor<D> {
+fn tensor<const D: usize>(t: &HostTensor, device: &Device) -> Tensor<D> {
     let shape: [usize; D] = t.shape.clone().try_into().expect("rank");
     Tensor::from_data(TensorData::new(t.data.clone(), shape), device)
 }
@@ -106,7 +106,7 @@ fn host(data: &TensorData) -> (Vec<usize>, Vec<f32>) {
 }
 
 /// Max abs error, checked against abs 1e-4 · max(1, max|expected|).
-fn assert_close(name: &str, shape: &[usize], got: &[f32], want: &NamedTensor) {
+fn assert_close(name: &str, shape: &[usize], got: &[f32], want: &HostTensor) {
     assert_eq!(shape, want.shape.as_slice(), "{name}: shape");
     let scale = want.data.iter().fold(1f32, |m, v| m.max(v.abs()));
     let (mut worst, mut at) = (0f32, 0);
@@ -208,7 +208,7 @@ fn golden_unet_forward_output_and_intermediates() {
             .iter()
             .map(|x| x.as_f64().expect("float") as f32)
             .collect();
-        let want = NamedTensor {
+        let want = HostTensor {
             shape: vec![8],
             data: first8,
         };
@@ -327,7 +327,7 @@ fn golden_unet_loading_is_strict_and_names_the_tensor() {
     let mut extra = weights.clone();
     extra.insert(
         "middle_block.3.qkv.weight".into(),
-        NamedTensor {
+        HostTensor {
             shape: vec![1],
             data: vec![0.0],
         },
@@ -358,13 +358,13 @@ fn golden_unet_loading_is_strict_and_names_the_tensor() {
     }
 
     // A checkpoint dictionary: keys under the prefix must match, keys outside it are ignored.
-    let mut ckpt: HashMap<String, NamedTensor> = weights
+    let mut ckpt: HashMap<String, HostTensor> = weights
         .into_iter()
         .map(|(k, v)| (format!("ema_model.model.unet.{k}"), v))
         .collect();
     ckpt.insert(
         "ema_model.betas".into(),
-        NamedTensor {
+        HostTensor {
             shape: vec![1],
             data: vec![0.5],
         },

@@ -22,13 +22,13 @@ use crate::unet_fixture;
 use std::collections::BTreeMap;
 
 use avdc_train::diffusion::{GaussianDiffusion, apply_cfg_drop};
-use avdc_train::model::NamedTensor;
+use avdc_train::model::HostTensor;
 use avdc_train::optim::{Adam, backward, clip_grad_norm, named_grads};
 use burn::tensor::Device;
 use diffusion_fixtures::{Fixture, assert_close, assert_rel, vals};
 
 /// Max abs error ≤ 1e-4·max|want| (the README's grad tolerance).
-fn assert_grad(name: &str, got: &NamedTensor, want: &[f32], want_shape: &[usize]) {
+fn assert_grad(name: &str, got: &HostTensor, want: &[f32], want_shape: &[usize]) {
     assert_eq!(got.shape, want_shape, "{name}: shape");
     let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
     let err = diffusion_fixtures::max_abs(name, &got.data, want);
@@ -91,7 +91,7 @@ fn assert_adam_params(
     );
 }
 
-fn strip(map: BTreeMap<String, NamedTensor>) -> BTreeMap<String, NamedTensor> {
+fn strip(map: BTreeMap<String, HostTensor>) -> BTreeMap<String, HostTensor> {
     // Our optimizer names parameters by module path; the AvdcUnet wrapper's field is `unet`.
     map.into_iter()
         .map(|(k, v)| (k.strip_prefix("unet.").map(str::to_string).unwrap_or(k), v))

@@ -31,7 +31,7 @@ use avdc_datasets::sampler::{Sampler, SamplerKind};
 use avdc_datasets::transform::{Preprocess, Size};
 use serde::{Deserialize, Serialize};
 
-use super::load::WeightsChoice;
+use crate::checkpoint::WeightsChoice;
 use crate::diffusion::DiffusionConfig;
 use crate::ema::EmaConfig;
 use crate::model::UnetConfig;

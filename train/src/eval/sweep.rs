@@ -19,9 +19,9 @@ use super::metrics::{Metric, fmt_value};
 use super::report::evaluate_into;
 use super::set::EvalSet;
 use super::{EvalOptions, EvalReport};
+use crate::checkpoint::WeightsChoice;
 use crate::report::{Plot, Series};
 use crate::trainer::TrainError;
-use crate::trainer::load::WeightsChoice;
 
 /// The CSV's file name.
 pub const CSV: &str = "eval-sweep.csv";

@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use avdc_checkpoints::CheckpointStore;
 use burn::tensor::Device;
 
-use super::TrainError;
-use super::config::RunConfig;
-use super::state::{self, EMA_FILE, MODEL_FILE, TrainState};
 use crate::model::AvdcUnet;
+use crate::trainer::TrainError;
+use crate::trainer::config::RunConfig;
+use crate::trainer::state::{self, EMA_FILE, MODEL_FILE, TrainState};
 
 /// Which weights of a checkpoint to use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -25,13 +25,13 @@ use avdc_datasets::Dataset;
 use burn::tensor::Device;
 use serde::Serialize;
 
-use super::TrainError;
-use super::config::{RunConfig, SamplingSteps};
-use super::generate::generate;
-use super::load::{LoadedModel, WeightsChoice, open_checkpoint};
-use super::progress::Progress;
-use super::text::build_embedder;
+use crate::checkpoint::{LoadedModel, WeightsChoice, open_checkpoint};
 use crate::diffusion::GaussianDiffusion;
+use crate::generate::generate;
+use crate::trainer::TrainError;
+use crate::trainer::config::{RunConfig, SamplingSteps};
+use crate::trainer::progress::Progress;
+use crate::trainer::text::build_embedder;
 pub use metrics::MeanErr;
 use metrics::{ClipScores, FrameSummary, Scores, Summary, ser_f64};
 use set::{EvalSet, VideoChoice, select_videos};
@@ -238,12 +238,12 @@ pub fn open_for_eval(opts: &EvalOptions) -> Result<LoadedModel, TrainError> {
 /// Opens the dataset `data` for an evaluation of `loaded` (checked against its manifest, with the run's
 /// checksum cache when the checkpoint belongs to a run folder).
 pub fn open_eval_dataset(loaded: &LoadedModel, data: &Path) -> Result<Arc<Dataset>, TrainError> {
-    let run = super::data::run_folder_of(&loaded.checkpoint);
-    let cache = run.join(super::data::DATASET_CHECKS_FILE);
-    let (dataset, _) = super::data::open_dataset(
+    let run = crate::trainer::data::run_folder_of(&loaded.checkpoint);
+    let cache = run.join(crate::trainer::data::DATASET_CHECKS_FILE);
+    let (dataset, _) = crate::trainer::data::open_dataset(
         data,
         run.join("config.toml").is_file().then_some(cache.as_path()),
-        super::data::hash_threads(&loaded.config),
+        crate::trainer::data::hash_threads(&loaded.config),
     )?;
     Ok(Arc::new(dataset))
 }
@@ -261,7 +261,7 @@ pub fn evaluate_loaded(
 ) -> Result<(EvalReport, EvalSet), TrainError> {
     let t0 = Instant::now();
     let cfg = &loaded.config;
-    let run = super::data::run_folder_of(&loaded.checkpoint);
+    let run = crate::trainer::data::run_folder_of(&loaded.checkpoint);
     let dataset = open_eval_dataset(&loaded, &opts.data)?;
     let set = match &opts.eval_set {
         Some(path) => {

@@ -17,14 +17,14 @@ use avdc_pickle::torch::TorchCheckpoint;
 use avdc_pickle::value::Value;
 use burn::tensor::Device;
 
-use super::TrainError;
-use super::config::RunConfig;
-use super::run::save_config;
-use super::state::{self, EMA_FILE, MODEL_FILE, OPTIMIZER_FILE, TrainState};
 use crate::diffusion::DiffusionRng;
 use crate::ema::EmaState;
-use crate::model::{AvdcUnet, NamedTensor};
+use crate::model::{AvdcUnet, HostTensor};
 use crate::optim::{Adam, AdamParamRecord};
+use crate::trainer::TrainError;
+use crate::trainer::config::RunConfig;
+use crate::trainer::run::save_config;
+use crate::trainer::state::{self, EMA_FILE, MODEL_FILE, OPTIMIZER_FILE, TrainState};
 
 /// What an import produced.
 #[derive(Debug, Clone, PartialEq)]
@@ -54,7 +54,7 @@ fn unet_tensors(
     file: &Path,
     key: &str,
     prefix: &str,
-) -> Result<Vec<(String, NamedTensor)>, TrainError> {
+) -> Result<Vec<(String, HostTensor)>, TrainError> {
     let mut out = Vec::new();
     for (name, t) in ck.state_dict(key).map_err(torch_err(file))? {
         let Some(short) = name.strip_prefix(prefix) else {
@@ -65,7 +65,7 @@ fn unet_tensors(
             .map_err(torch_err(file))?;
         out.push((
             short.to_string(),
-            NamedTensor {
+            HostTensor {
                 shape: t.shape.iter().map(|&d| d as usize).collect(),
                 data,
             },
@@ -167,13 +167,13 @@ pub fn import_avdc(file: &Path, cfg: RunConfig, out: &Path) -> Result<ImportRepo
                     format!("opt.state[{i}] but the model has only {n} parameters"),
                 )
             })?;
-            let moment = |field: &str| -> Result<NamedTensor, TrainError> {
+            let moment = |field: &str| -> Result<HostTensor, TrainError> {
                 let what = format!("opt.state[{i}].{field}");
                 let t = v
                     .get(field)
                     .and_then(Value::as_tensor)
                     .ok_or_else(|| bad(file, format!("{what} is missing")))?;
-                Ok(NamedTensor {
+                Ok(HostTensor {
                     shape: t.shape.iter().map(|&d| d as usize).collect(),
                     data: ck.read_f32(t, &what).map_err(torch_err(file))?,
                 })

@@ -3,10 +3,10 @@
 use avdc_text::TextEmbedder;
 use burn::tensor::{Device, Tensor, TensorData};
 
-use super::CachedText;
-use super::TrainError;
+use crate::denoise::CachingDenoiser;
 use crate::diffusion::{DiffusionRng, GaussianDiffusion};
 use crate::model::AvdcUnet;
+use crate::trainer::TrainError;
 
 /// Samples `[B, 3F, H, W]` videos in [0, 1] (clipped) for the first frames `x_cond` (`[B, 3, H, W]` values in
 /// [0, 1], host layout) and `texts`: DDIM with `steps` steps when `steps < T`, ancestral DDPM when `steps == T`,
@@ -32,7 +32,7 @@ pub fn generate(
     let shape = [b, 3 * frames, h, w];
     // The text conditioning is computed once, not at every denoising step (same result); the batch is split
     // over replicas, one per thread (`crate::parallel`).
-    let model = &crate::parallel::BatchSplit::new(b, || CachedText::new(model));
+    let model = &crate::parallel::BatchSplit::new(b, || CachingDenoiser::new(model));
     let out = if steps >= diffusion.timesteps() {
         diffusion.p_sample_loop(model, shape, xc, tokens, guidance, &mut rng, false)?
     } else {

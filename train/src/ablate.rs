@@ -3,7 +3,7 @@
 //! `first-frame` trains the `cat_c` arm (the original's channel concat) and the `cat_t` arm (first frame on the
 //! time axis); `text-encoder` trains the `clip` and `t5` arms. Both arms share the preset, the seed (so the same
 //! initial draws and data order), the data and the step budget. Each arm is an ordinary run folder `OUT/<arm>`
-//! (usable with `avdc-eval --run`); every `eval_every` steps the arm is evaluated with [`super::eval`] (last-frame
+//! (usable with `avdc-eval --run`); every `eval_every` steps the arm is evaluated with [`crate::eval`] (last-frame
 //! MSE, and PSNR and SSIM averaged over the predicted frames; same clips and noise for both arms) and the result
 //! appended to `OUT/<arm>/evals.json`. `OUT/results.csv`
 //! (`arm,step,mse_mean,mse_stderr,n,psnr_mean,psnr_stderr,ssim_mean,ssim_stderr`; the first five columns are
@@ -18,14 +18,14 @@ use std::time::{Duration, Instant};
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
-use super::TrainError;
-use super::config::{RunConfig, RunConfigError, SamplingSteps, TextConfig};
-use super::eval::{EvalOptions, evaluate};
-use super::load::WeightsChoice;
-use super::run::{StopReason, TrainOptions, train};
-use super::signals::StopFlag;
+use crate::checkpoint::WeightsChoice;
+use crate::eval::{EvalOptions, evaluate};
 use crate::model::Conditioning;
 use crate::report::{Plot, Series};
+use crate::trainer::TrainError;
+use crate::trainer::config::{RunConfig, RunConfigError, SamplingSteps, TextConfig};
+use crate::trainer::run::{StopReason, TrainOptions, train};
+use crate::trainer::signals::StopFlag;
 
 /// Which ablation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -187,19 +187,19 @@ pub struct EvalPoint {
     pub ssim_stderr: Option<f64>,
 }
 
-/// `Option<f64>` in JSON with PSNR's `"inf"` ([`super::eval::metrics::ser_f64`]).
+/// `Option<f64>` in JSON with PSNR's `"inf"` ([`crate::eval::metrics::ser_f64`]).
 mod opt_f64 {
     use serde::{Deserializer, Serializer};
 
     pub fn serialize<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
         match v {
-            Some(x) => crate::trainer::eval::metrics::ser_f64(x, s),
+            Some(x) => crate::eval::metrics::ser_f64(x, s),
             None => s.serialize_none(),
         }
     }
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-        crate::trainer::eval::metrics::de_f64(d).map(Some)
+        crate::eval::metrics::de_f64(d).map(Some)
     }
 }
 
@@ -209,7 +209,7 @@ impl EvalPoint {
         match v {
             None => String::new(),
             Some(x) if x.is_finite() => format!("{x:.6e}"),
-            Some(x) => crate::trainer::eval::metrics::fmt_value(x, 0),
+            Some(x) => crate::eval::metrics::fmt_value(x, 0),
         }
     }
 }
@@ -341,7 +341,7 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                         path: evals_path.clone(),
                         reason: e.to_string(),
                     })?;
-                super::write_file(&evals_path, text.as_bytes())?;
+                crate::trainer::write_file(&evals_path, text.as_bytes())?;
             }
             if step >= total {
                 break;
@@ -423,7 +423,7 @@ fn write_outputs(
         });
     }
     let results_csv = opts.out.join("results.csv");
-    super::write_file(&results_csv, csv.as_bytes())?;
+    crate::trainer::write_file(&results_csv, csv.as_bytes())?;
     let plot = Plot {
         title: match opts.ablation {
             Ablation::FirstFrame => "First-frame conditioning: last-frame MSE".into(),

@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 use super::metrics::{MeanErr, Summary, fmt_value};
 use super::set::{self, EvalSet};
 use super::{EvalOptions, EvalReport, draw_set, evaluate_loaded, open_eval_dataset, open_for_eval};
+use crate::checkpoint::LoadedModel;
 use crate::trainer::TrainError;
-use crate::trainer::load::LoadedModel;
 
 /// The files of one evaluation.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -11,13 +11,13 @@ use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use serde::Serialize;
 
-use super::TrainError;
-use super::config::RunConfig;
-use super::state;
 use crate::diffusion::{DiffusionRng, GaussianDiffusion};
 use crate::ema::Ema;
 use crate::model::AvdcUnet;
 use crate::optim::Adam;
+use crate::trainer::TrainError;
+use crate::trainer::config::RunConfig;
+use crate::trainer::state;
 
 /// What the benchmark measured.
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
@@ -181,7 +181,8 @@ pub fn bench(
             busy0 = machine_busy_seconds();
         }
         let t0 = Instant::now();
-        let part = super::step::loss_and_grads(&model, &diffusion, x, xc, tokens, &mut rng, 1)?;
+        let part =
+            crate::trainer::step::loss_and_grads(&model, &diffusion, x, xc, tokens, &mut rng, 1)?;
         replicas = part.replicas;
         let grads = part.grads;
         let t1 = Instant::now();
@@ -220,8 +221,9 @@ pub fn bench(
     let mut sample_replicas = 1;
     for _ in 0..sample_repeats.max(1) {
         let t0 = Instant::now();
-        let split =
-            crate::parallel::BatchSplit::new(sample_batch, || super::CachedText::new(&eval_model));
+        let split = crate::parallel::BatchSplit::new(sample_batch, || {
+            crate::denoise::CachingDenoiser::new(&eval_model)
+        });
         sample_replicas = split.replicas();
         let out = diffusion.ddim_sample(
             &split,

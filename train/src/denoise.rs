@@ -3,7 +3,7 @@
 //! Why a cache: a sampler calls the network 10–100 times with the same tokens (and, with
 //! classifier-free guidance, the same zeroed tokens). The Perceiver + projection + mean part of
 //! the forward pass depends on the tokens only, and on the tiny preset it is a sizeable part of a
-//! forward pass (measurements: docs/benchmarks.md#history-the-model-on-the-cpu). [`CachedText`]
+//! forward pass (measurements: docs/benchmarks.md#history-the-model-on-the-cpu). [`CachingDenoiser`]
 //! computes it once per distinct token tensor and reuses it — the
 //! same operations on the same inputs, so the samples are bit-identical to the uncached ones.
 
@@ -30,12 +30,12 @@ impl Denoiser for AvdcUnet {
 
 /// [`AvdcUnet`] as a [`Denoiser`] that remembers the text conditioning of the last token tensors
 /// it saw (two entries: the conditional and the guidance-free tokens).
-pub struct CachedText<'a> {
+pub struct CachingDenoiser<'a> {
     model: &'a AvdcUnet,
     cache: RefCell<Vec<(Tensor<3>, Tensor<2>)>>,
 }
 
-impl<'a> CachedText<'a> {
+impl<'a> CachingDenoiser<'a> {
     /// Entries kept: the conditional tokens and their zeroed copy.
     const ENTRIES: usize = 2;
 
@@ -69,7 +69,7 @@ impl<'a> CachedText<'a> {
     }
 }
 
-impl Denoiser for CachedText<'_> {
+impl Denoiser for CachingDenoiser<'_> {
     type Error = ShapeError;
 
     fn predict_v(
@@ -110,7 +110,7 @@ mod tests {
         let c = Tensor::<4>::random([1, 3, h, w], Distribution::Uniform(0.0, 1.0), &device);
         let tok = Tensor::<3>::random([1, 5, cfg.task_token_channels], n, &device);
         let t = Tensor::<1, Int>::from_data(TensorData::new(vec![40i64], [1]), &device);
-        let cached = CachedText::new(&model);
+        let cached = CachingDenoiser::new(&model);
         let plain = model
             .predict_v(x.clone(), t.clone(), c.clone(), tok.clone())
             .expect("v");

@@ -14,14 +14,14 @@ use serde::Serialize;
 use avdc_datasets::transform::{RgbView, preprocess_image};
 use burn::tensor::Device;
 
-use super::TrainError;
-use super::config::SamplingSteps;
-use super::generate::generate;
-use super::load::{WeightsChoice, open_checkpoint};
-use super::milestone::with_cond;
-use super::text::build_embedder;
+use crate::checkpoint::{WeightsChoice, open_checkpoint};
 use crate::diffusion::GaussianDiffusion;
+use crate::generate::generate;
 use crate::report::{Video, write_gif, write_strip};
+use crate::trainer::TrainError;
+use crate::trainer::config::SamplingSteps;
+use crate::trainer::milestone::with_cond;
+use crate::trainer::text::build_embedder;
 
 /// What to generate.
 #[derive(Debug, Clone)]
@@ -108,7 +108,7 @@ pub struct SampleRecord {
 /// The preprocessed frames of a ground-truth folder (each `[3, H, W]`), in file-name order.
 fn truth_frames(
     dir: &Path,
-    cfg: &super::config::RunConfig,
+    cfg: &crate::trainer::config::RunConfig,
     size: (usize, usize),
 ) -> Result<Vec<Vec<f32>>, TrainError> {
     let err = |reason: String| TrainError::Io {
@@ -189,11 +189,11 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
             reason: "0 draws: the valid range is 1 or more".into(),
         });
     }
-    super::eval::check_guidance(opts.guidance)?;
+    crate::eval::check_guidance(opts.guidance)?;
     let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.sets, &opts.device)?;
-    super::eval::warn_skipped(&loaded.skipped);
+    crate::eval::warn_skipped(&loaded.skipped);
     let cfg = &loaded.config;
-    let steps = super::eval::sampling_steps("--steps", opts.steps, cfg)?;
+    let steps = crate::eval::sampling_steps("--steps", opts.steps, cfg)?;
     let img = image::open(&opts.image)
         .map_err(|e| TrainError::Io {
             path: opts.image.clone(),
@@ -292,7 +292,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         reason: e.to_string(),
     })?;
     text.push('\n');
-    super::write_file(&record_path, text.as_bytes())?;
+    crate::trainer::write_file(&record_path, text.as_bytes())?;
     Ok(SampleFiles {
         gif,
         png,
