@@ -1,10 +1,12 @@
 //! `avdc-ablate`: the front end of [`avdc_train::ablate`]. The arms' configs are resolved here, at the
-//! command line: the preset with `--set`, the arm's own setting, then that arm's `--arm-set`s.
+//! command line: the preset with `--set`, the arm's own setting, then that arm's `--arm-set`s. `--arm` (or a
+//! Slurm array's `SLURM_ARRAY_TASK_ID`) runs one arm, so that a scheduler can start the arms as separate jobs;
+//! `collect` then draws the results of whichever arm folders exist.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use avdc_train::ablate::{AblateOptions, Ablation, Arm, ablate};
+use avdc_train::ablate::{self, AblateOptions, Ablation, Arm};
 use avdc_train::trainer::RunConfig;
 use avdc_train::trainer::config::SamplingSteps;
 
@@ -20,9 +22,33 @@ use crate::exit;
     after_help = HELP
 )]
 pub struct AblateArgs {
-    /// Which ablation: first-frame (arms cat_c, cat_t) or text-encoder (arms clip, t5).
-    #[arg(value_enum)]
-    pub ablation: Ablation,
+    /// The ablation to run, or `collect`.
+    #[command(subcommand)]
+    pub command: AblateCommand,
+}
+
+/// What `avdc-ablate` does.
+#[derive(Debug, clap::Subcommand)]
+pub enum AblateCommand {
+    /// cat.c vs cat.t first-frame conditioning (arms cat_c, cat_t).
+    FirstFrame(ArmsArgs),
+    /// CLIP vs T5 text encoder (arms clip, t5; the t5 arm's files through --arm-set).
+    TextEncoder(ArmsArgs),
+    /// Redraw OUT/results.csv and the plot from the arm folders OUT holds (after the arms ran as separate
+    /// jobs), naming the arms that have no evaluation yet.
+    Collect {
+        /// The ablation's output folder.
+        out: PathBuf,
+    },
+}
+
+/// The arguments of an ablation run.
+#[derive(Debug, clap::Args)]
+pub struct ArmsArgs {
+    /// Run only this arm (default: all, one after the other; a Slurm array's SLURM_ARRAY_TASK_ID picks
+    /// the arm by index when this is not given).
+    #[arg(long)]
+    pub arm: Option<String>,
     /// Preset both arms start from.
     #[arg(long)]
     pub config: PathBuf,
@@ -53,9 +79,36 @@ pub struct AblateArgs {
     pub flags: RunFlags,
 }
 
-/// The arms of `a.ablation`: the preset with `--set`, each arm's setting, then its `--arm-set`s.
-fn arms(a: &AblateArgs) -> anyhow::Result<Vec<Arm>> {
-    let names = a.ablation.arms();
+/// The arm names this invocation runs: `--arm`, else the one `SLURM_ARRAY_TASK_ID` indexes, else all.
+fn selected(ablation: Ablation, a: &ArmsArgs) -> anyhow::Result<Vec<&'static str>> {
+    let names = ablation.arms();
+    let pick = match (&a.arm, std::env::var("SLURM_ARRAY_TASK_ID")) {
+        (Some(arm), _) => names.iter().position(|n| n == arm).ok_or_else(|| {
+            exit::Usage(format!(
+                "--arm {arm:?} is not an arm of this ablation (its arms: {})",
+                names.join(", ")
+            ))
+        })?,
+        (None, Ok(id)) => id
+            .trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|&i| i < names.len())
+            .ok_or_else(|| {
+                exit::Usage(format!(
+                    "SLURM_ARRAY_TASK_ID={id:?} picks no arm (0..{} for {}; or pass --arm)",
+                    names.len() - 1,
+                    names.join(", ")
+                ))
+            })?,
+        (None, Err(_)) => return Ok(names.to_vec()),
+    };
+    Ok(vec![names[pick]])
+}
+
+/// The arms to run: the preset with `--set`, each arm's setting, then its `--arm-set`s.
+fn arms(ablation: Ablation, a: &ArmsArgs) -> anyhow::Result<Vec<Arm>> {
+    let names = ablation.arms();
     let mut arm_sets: Vec<(&str, String)> = Vec::new();
     for s in &a.arm_sets {
         match s.split_once(':') {
@@ -73,7 +126,7 @@ fn arms(a: &AblateArgs) -> anyhow::Result<Vec<Arm>> {
         }
     }
     let preset = RunConfig::load(&a.config, &a.flags.set.sets)?;
-    names
+    selected(ablation, a)?
         .iter()
         .map(|name| {
             let own: Vec<String> = arm_sets
@@ -81,7 +134,7 @@ fn arms(a: &AblateArgs) -> anyhow::Result<Vec<Arm>> {
                 .filter(|(arm, _)| arm == name)
                 .map(|(_, set)| set.clone())
                 .collect();
-            let config = a.ablation.arm_config(name, &preset)?.with_overrides(&own)?;
+            let config = ablation.arm_config(name, &preset)?.with_overrides(&own)?;
             Ok(Arm {
                 name: name.to_string(),
                 config,
@@ -93,9 +146,24 @@ fn arms(a: &AblateArgs) -> anyhow::Result<Vec<Arm>> {
 /// `avdc-ablate`.
 pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
     exit::main("avdc-ablate", args, |a: AblateArgs| {
-        let s = ablate(&AblateOptions {
-            ablation: a.ablation,
-            arms: arms(&a)?,
+        let (ablation, a) = match a.command {
+            AblateCommand::FirstFrame(a) => (Ablation::FirstFrame, a),
+            AblateCommand::TextEncoder(a) => (Ablation::TextEncoder, a),
+            AblateCommand::Collect { out } => {
+                let ablation = ablate::ablation_in(&out).ok_or_else(|| {
+                    exit::Usage(format!(
+                        "{}: no arm folder of an ablation (cat_c, cat_t, clip or t5) in it",
+                        out.display()
+                    ))
+                })?;
+                let s = ablate::collect(ablation, &out, true)?;
+                print_summary(&s, "collected");
+                return Ok(exit::OK);
+            }
+        };
+        let s = ablate::ablate(&AblateOptions {
+            ablation,
+            arms: arms(ablation, &a)?,
             data: a.data.clone(),
             out: a.out.clone(),
             steps: a.steps,
@@ -104,22 +172,31 @@ pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
             eval_samples: a.eval_samples,
             eval_steps: a.eval_steps,
             time_budget: a.flags.time_budget,
-            device: a.flags.device.device()?,
+            device: a.flags.main_device()?,
+            devices: a.flags.devices()?,
             stop: avdc_train::trainer::StopFlag::install(),
             command: command_line(),
         })?;
-        print!("{}", crate::eval_cmd::ablate_table(&s.rows));
-        println!(
-            "{}: {}, {}, {}",
-            if s.finished {
-                "finished"
-            } else {
-                "stopped early (run again to continue)"
-            },
-            s.results_csv.display(),
-            s.plot_png.display(),
-            s.plot_svg.display()
-        );
+        let state = if s.finished {
+            "finished"
+        } else {
+            "stopped early (run again to continue)"
+        };
+        print_summary(&s, state);
         Ok(exit::OK)
     })
+}
+
+/// The results table and where the files are.
+fn print_summary(s: &ablate::AblateSummary, state: &str) {
+    print!("{}", crate::eval_cmd::ablate_table(&s.rows));
+    println!(
+        "{state}: {}, {}, {}",
+        s.results_csv.display(),
+        s.plot_png.display(),
+        s.plot_svg.display()
+    );
+    if !s.missing.is_empty() {
+        println!("no evaluation yet for arm(s): {}", s.missing.join(", "));
+    }
 }

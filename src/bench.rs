@@ -27,9 +27,14 @@ use crate::exit;
 
 /// Arguments of the benchmark.
 #[derive(Debug, clap::Parser)]
-#[command(name = "avdc-ingest-bench", about = "Ingest throughput benchmark (frames/s)", after_help = exit::HELP)]
+#[command(
+    name = "avdc-ingest-bench",
+    about = "Ingest throughput benchmark (frames/s)",
+    after_help = "Exit codes: 0 done; 1 error; 2 usage."
+)]
 pub struct BenchArgs {
-    /// Meta-World-layout input (default: $AVDC_SHARED_DATA/metaworld-avdc-dense).
+    /// Meta-World-layout input (default: $AVDC_SHARED_DATA/metaworld-avdc-dense, else
+    /// testdata/data/metaworld-avdc-dense of the checkout it is run in).
     pub dir: Option<PathBuf>,
     /// Rounds (each runs all seven measurements once; best and median over rounds are reported).
     #[arg(long, default_value_t = 3)]
@@ -39,7 +44,7 @@ pub struct BenchArgs {
 fn default_dir() -> PathBuf {
     let base = std::env::var_os("AVDC_SHARED_DATA")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/data"));
+        .unwrap_or_else(|| PathBuf::from("testdata/data"));
     base.join("metaworld-avdc-dense")
 }
 
@@ -111,17 +116,10 @@ fn ingest_once(dir: &Path, jobs: usize, frames: FrameOptions) -> anyhow::Result<
 
 /// Runs the benchmark with `argv` and returns the exit code.
 pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
-    let args: BenchArgs = match exit::parse(argv) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    match bench(&args) {
-        Ok(()) => exit::OK,
-        Err(e) => {
-            exit::print_error("avdc-ingest-bench", &e);
-            exit::ERROR
-        }
-    }
+    exit::main("avdc-ingest-bench", argv, |args: BenchArgs| {
+        bench(&args)?;
+        Ok(exit::OK)
+    })
 }
 
 fn bench(args: &BenchArgs) -> anyhow::Result<()> {

@@ -7,6 +7,9 @@ use std::time::Duration;
 
 use burn::tensor::Device;
 
+/// Exit-code paragraph of the tools that only load a model (`avdc-eval`, `avdc-sample`).
+pub const LOAD_HELP: &str = "Exit codes: 0 done; 1 error; 2 usage.";
+
 /// Exit-code paragraph of the training tools.
 pub const HELP: &str = "Exit codes: 0 done (also: stopped by --max-steps, --time-budget or SIGTERM/SIGINT after \
 writing a checkpoint, or the run was already finished); 1 error; 2 usage; 3 the run is locked by another process.";
@@ -14,8 +17,8 @@ writing a checkpoint, or the run was already finished); 1 error; 2 usage; 3 the 
 /// `--device`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DeviceFlag {
-    /// Backend: cpu (burn's flex CPU backend, the default), vulkan, wgpu or cuda[:N]; the GPU ones need the
-    /// cargo feature of the same name.
+    /// Backend: cpu (alias flex: burn's flex CPU backend, the default), vulkan[:N], wgpu[:N] or cuda[:N] (the
+    /// N-th GPU); the GPU ones need the cargo feature of the same name.
     #[arg(long, default_value = "cpu", value_parser = device_arg)]
     pub device: String,
 }
@@ -74,6 +77,11 @@ pub struct RunFlags {
     /// Device.
     #[command(flatten)]
     pub device: DeviceFlag,
+    /// Data parallel over these devices, e.g. cuda:0,cuda:1 or vulkan:0,vulkan:1 (cpu,cpu: two replicas on
+    /// the CPU backend). train.batch_size is the global batch, split into equal slices, one per device; the
+    /// gradients are summed on the first, which holds the optimizer. A run resumes on any device count.
+    #[arg(long, value_delimiter = ',', value_parser = device_arg, conflicts_with = "device")]
+    pub devices: Vec<String>,
 }
 
 impl RunFlags {
@@ -82,19 +90,38 @@ impl RunFlags {
         &self,
         run: std::path::PathBuf,
     ) -> anyhow::Result<avdc_train::trainer::TrainOptions> {
+        let devices = self.devices()?;
+        let device = self.main_device()?;
         Ok(avdc_train::trainer::TrainOptions {
             resume_sets: self.set.sets.clone(),
             max_steps: self.max_steps,
             time_budget: self.time_budget,
+            devices,
             command: command_line(),
             stop: avdc_train::trainer::StopFlag::install(),
-            ..avdc_train::trainer::TrainOptions::new(run, self.device.device()?)
+            ..avdc_train::trainer::TrainOptions::new(run, device)
+        })
+    }
+
+    /// The `--devices` list (checked: no GPU twice), empty without one.
+    pub fn devices(&self) -> anyhow::Result<Vec<Device>> {
+        Ok(avdc_train::device::parse_device_list(&self.devices)?)
+    }
+
+    /// The device of the model and optimizer: the first of `--devices`, else `--device`.
+    pub fn main_device(&self) -> anyhow::Result<Device> {
+        Ok(match self.devices()?.first() {
+            Some(d) => d.clone(),
+            None => self.device.device()?,
         })
     }
 }
 
 /// A `--device` value this build can run (the error names the feature to build with).
 fn device_arg(s: &str) -> Result<String, String> {
+    if s.trim().is_empty() {
+        return Err("an empty device name".into());
+    }
     avdc_train::device::parse_device(s)
         .map(|_| s.trim().to_string())
         .map_err(|e| e.to_string())

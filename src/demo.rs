@@ -32,11 +32,12 @@ pub struct DemoArgs {
     /// Output folder (dataset, run, plots, sample GIF, summary.json). Re-running continues the same run.
     #[arg(long, default_value = "demo-out")]
     pub out: PathBuf,
-    /// Input demonstrations (AVDC Meta-World layout).
-    #[arg(long, default_value_os_t = bundled("testdata/data/metaworld-avdc-dense"))]
+    /// Input demonstrations (AVDC Meta-World layout); the default is the checkout's bundled set (the demo runs
+    /// in the repository's root, as `cargo run` does, where the preset's tokenizer path points too).
+    #[arg(long, default_value = "testdata/data/metaworld-avdc-dense")]
     pub data: PathBuf,
     /// Training preset.
-    #[arg(long, default_value_os_t = bundled("configs/tiny-cpu.toml"))]
+    #[arg(long, default_value = "configs/tiny-cpu.toml")]
     pub config: PathBuf,
     /// Training steps (at most).
     #[arg(long, default_value_t = 400)]
@@ -53,15 +54,6 @@ pub struct DemoArgs {
     /// Device.
     #[command(flatten)]
     pub device: DeviceFlag,
-}
-
-fn bundled(rel: &str) -> PathBuf {
-    let local = PathBuf::from(rel);
-    if local.exists() {
-        local
-    } else {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(rel)
-    }
 }
 
 /// What the demo measured (`OUT/summary.json`).

@@ -15,7 +15,7 @@ use avdc_train::eval::report::evaluate_into;
 use avdc_train::eval::sweep::{Selection, SweepOptions, sweep};
 use avdc_train::eval::{EvalOptions, EvalReport};
 
-use crate::cli::{HELP, SamplingFlags, positive_arg};
+use crate::cli::{LOAD_HELP as HELP, SamplingFlags, positive_arg};
 use crate::exit;
 
 fn long_help() -> String {

@@ -54,19 +54,39 @@ pub fn exit_code(err: &anyhow::Error) -> i32 {
     use avdc_checkpoints::LockError;
     use avdc_ingest::pipeline::IngestError;
     use avdc_train::device::DeviceError;
-    use avdc_train::trainer::TrainError;
+    use avdc_train::trainer::{RunConfigError, TrainError};
+    let lock = |e: &LockError| match e {
+        // A --run/--out folder that is not the tool's own is a wrong argument.
+        LockError::NotOwned { .. } => USAGE,
+        _ => LOCKED,
+    };
+    let config = |e: &RunConfigError| match e {
+        // The command line asked for it: a bad --set, or one a resume may not change.
+        RunConfigError::Override { .. } | RunConfigError::ChangedOnResume { .. } => USAGE,
+        _ => ERROR,
+    };
+    let train = |e: &TrainError| match e {
+        TrainError::Locked(e) => lock(e),
+        TrainError::Usage { .. } | TrainError::NoConfig(_) => USAGE,
+        TrainError::Config(e) => config(e),
+        _ => ERROR,
+    };
     for cause in err.chain() {
         if let Some(e) = cause.downcast_ref::<TrainError>() {
-            return e.exit_code();
+            return train(e);
         }
-        if let Some(avdc_finetune::FinetuneError::Train(e)) = cause.downcast_ref() {
-            return e.exit_code();
+        if let Some(e) = cause.downcast_ref::<avdc_finetune::FinetuneError>() {
+            return match e {
+                avdc_finetune::FinetuneError::Train(e) => train(e),
+                avdc_finetune::FinetuneError::Config(e) => config(e),
+                avdc_finetune::FinetuneError::ModelMismatch { .. } => ERROR,
+            };
+        }
+        if let Some(e) = cause.downcast_ref::<RunConfigError>() {
+            return config(e);
         }
         if let Some(e) = cause.downcast_ref::<LockError>() {
-            return match e {
-                LockError::NotOwned { .. } => USAGE,
-                _ => LOCKED,
-            };
+            return lock(e);
         }
         if let Some(e) = cause.downcast_ref::<IngestError>() {
             return match e {

@@ -134,20 +134,24 @@ pub fn config(args: &IngestArgs) -> Result<IngestConfig, String> {
 
 /// Runs `avdc-ingest` with `argv` (program name first) and returns the exit code.
 pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
-    let args: IngestArgs = match exit::parse(argv) {
-        Ok(a) => a,
-        Err(code) => return code,
-    };
-    let cfg = match config(&args) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("avdc-ingest: {e}");
-            return exit::USAGE;
-        }
-    };
-    match pipeline::ingest(&cfg) {
-        Ok(report) if report.already_complete => {
-            let m = &report.manifest;
+    exit::main("avdc-ingest", argv, |args: IngestArgs| {
+        let cfg = config(&args).map_err(|e| exit::Usage(e.to_string()))?;
+        let report = match pipeline::ingest(&cfg) {
+            Ok(r) => r,
+            Err(e) => {
+                // Every input rejected: the rejects and warnings are the news, printed before the error.
+                if let IngestError::Nothing {
+                    rejects, warnings, ..
+                } = &e
+                {
+                    print_findings(warnings, rejects);
+                }
+                let context = format!("ingest into {}", cfg.out.display());
+                return Err(anyhow::Error::new(e).context(context));
+            }
+        };
+        let m = &report.manifest;
+        if report.already_complete {
             eprintln!(
                 "avdc-ingest: {} is already complete ({} videos, {} frames in {} shards; manifest.json): nothing to resume",
                 cfg.out.display(),
@@ -155,68 +159,46 @@ pub fn run(argv: impl IntoIterator<Item = std::ffi::OsString>) -> i32 {
                 m.frames,
                 m.shards.len()
             );
-            exit::OK
+            return Ok(exit::OK);
         }
-        Ok(report) => {
-            let m = &report.manifest;
-            for (input, formats) in &report.formats {
-                eprintln!("avdc-ingest: {}: {}", input.display(), formats.join(", "));
-            }
-            eprintln!(
-                "avdc-ingest: wrote {} videos, {} frames in {} shards to {}{}",
-                m.videos,
-                m.frames,
-                m.shards.len(),
-                cfg.out.display(),
-                if report.resumed_shards > 0 {
-                    format!(
-                        " ({} shards kept from the interrupted run)",
-                        report.resumed_shards
-                    )
-                } else {
-                    String::new()
-                }
-            );
-            for w in &m.warnings {
-                eprintln!("avdc-ingest: warning: {}: {}", w.path, w.message);
-            }
-            for r in &m.rejects {
-                eprintln!("avdc-ingest: rejected: {}: {}", r.path, r.reason);
-            }
-            if report.has_rejects() {
-                eprintln!(
-                    "avdc-ingest: {} inputs rejected (listed in manifest.json); exit code {}",
-                    m.rejects.len(),
-                    exit::REJECTS
-                );
-                exit::REJECTS
+        for (input, formats) in &report.formats {
+            eprintln!("avdc-ingest: {}: {}", input.display(), formats.join(", "));
+        }
+        eprintln!(
+            "avdc-ingest: wrote {} videos, {} frames in {} shards to {}{}",
+            m.videos,
+            m.frames,
+            m.shards.len(),
+            cfg.out.display(),
+            if report.resumed_shards > 0 {
+                format!(
+                    " ({} shards kept from the interrupted run)",
+                    report.resumed_shards
+                )
             } else {
-                exit::OK
+                String::new()
             }
+        );
+        print_findings(&m.warnings, &m.rejects);
+        if !report.has_rejects() {
+            return Ok(exit::OK);
         }
-        Err(e) => {
-            if let IngestError::Nothing {
-                rejects, warnings, ..
-            } = &e
-            {
-                for w in warnings {
-                    eprintln!("avdc-ingest: warning: {}: {}", w.path, w.message);
-                }
-                for r in rejects {
-                    eprintln!("avdc-ingest: rejected: {}: {}", r.path, r.reason);
-                }
-            }
-            let code = match &e {
-                IngestError::Usage(_) | IngestError::Undetected(_) => exit::USAGE,
-                IngestError::Locked(_) => exit::LOCKED,
-                // Every input rejected: the rejects are the news (4); nothing found at all is an error (1).
-                IngestError::Nothing { rejects, .. } if !rejects.is_empty() => exit::REJECTS,
-                _ => exit::ERROR,
-            };
-            let err = anyhow::Error::new(e).context(format!("ingest into {}", cfg.out.display()));
-            exit::print_error("avdc-ingest", &err);
-            code
-        }
+        eprintln!(
+            "avdc-ingest: {} inputs rejected (listed in manifest.json); exit code {}",
+            m.rejects.len(),
+            exit::REJECTS
+        );
+        Ok(exit::REJECTS)
+    })
+}
+
+/// The warnings and rejects of an ingest, one line each.
+fn print_findings(warnings: &[avdc_datasets::Warning], rejects: &[avdc_datasets::Reject]) {
+    for w in warnings {
+        eprintln!("avdc-ingest: warning: {}: {}", w.path, w.message);
+    }
+    for r in rejects {
+        eprintln!("avdc-ingest: rejected: {}: {}", r.path, r.reason);
     }
 }
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use avdc_train::sample::{SampleOptions, sample};
 
-use crate::cli::{HELP, SamplingFlags, positive_arg};
+use crate::cli::{LOAD_HELP as HELP, SamplingFlags, positive_arg};
 use crate::exit;
 
 /// `avdc-sample` arguments.

@@ -295,7 +295,7 @@ pub fn run(args: &BenchArgs) -> AnyResult<i32> {
             .shared_data
             .clone()
             .or_else(|| std::env::var_os("AVDC_SHARED_DATA").map(PathBuf::from))
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("testdata/data"));
+            .unwrap_or_else(|| PathBuf::from("testdata/data"));
         let tmp_dir = tempfile::tempdir().context("creating a temporary folder")?;
         let tmp = tmp_dir.path();
         let mwv = metaworld_videos(&shared.join("metaworld-avdc-dense"))?;

@@ -1,4 +1,4 @@
-//! `avdc-data embed-text DIR (--config PRESET | --encoder clip|t5|random-clip --tokenizer FILE [--weights FILE
+//! `avdc-data embed-text DIR (--config PRESET | --encoder clip|t5|random_clip --tokenizer FILE [--weights FILE
 //! --model-config FILE])`: encodes every distinct task text of a dataset once with a frozen text encoder and
 //! stores the token embeddings in `DIR/text-cache-<encoder>-<id>.arrow`, keyed by the encoder's identity (hash of
 //! weights, tokenizer and padding rule). Training runs whose text encoder has the same identity read it instead
@@ -23,7 +23,8 @@ pub enum EncoderArg {
     Clip,
     /// Pretrained T5 encoder (needs --weights and --model-config).
     T5,
-    /// A seeded random encoder of CLIP's architecture (the random_clip of a config's [text]; its defaults).
+    /// A seeded random encoder of CLIP's architecture (a config's `kind = "random_clip"`, with its defaults).
+    #[value(name = "random_clip", alias = "random-clip")]
     RandomClip,
 }
 
@@ -54,7 +55,8 @@ pub struct EmbedTextArgs {
 
 fn text_config(a: &EmbedTextArgs) -> anyhow::Result<TextConfig> {
     if let Some(p) = &a.config {
-        let cfg = RunConfig::load(p, &[]).with_context(|| format!("reading {}", p.display()))?;
+        let cfg =
+            RunConfig::load_any(p, &[]).with_context(|| format!("reading {}", p.display()))?;
         return Ok(cfg.text);
     }
     let encoder = a

@@ -55,7 +55,7 @@ pub fn run(a: &EvalSetArgs) -> anyhow::Result<i32> {
         eprintln!("avdc-data: --count 0 is out of range (valid: 1 or more)");
         return Ok(exit::USAGE);
     }
-    let cfg = RunConfig::load(&a.config, &a.sets)
+    let cfg = RunConfig::load_any(&a.config, &a.sets)
         .with_context(|| format!("reading {}", a.config.display()))?;
     let (ds, _) = avdc_train::trainer::data::open_dataset(&a.dir, None, 2)?;
     let choice = match a.videos {

@@ -69,7 +69,8 @@ fn sampler(
     args: &SampleArgs,
 ) -> anyhow::Result<(Sampler, Option<avdc_datasets::transform::Preprocess>)> {
     if let Some(p) = &args.config {
-        let cfg = RunConfig::load(p, &[]).with_context(|| format!("reading {}", p.display()))?;
+        let cfg =
+            RunConfig::load_any(p, &[]).with_context(|| format!("reading {}", p.display()))?;
         return Ok((cfg.sampler()?, Some(cfg.preprocess())));
     }
     let (Some(kind), Some(frames)) = (args.sampler, args.frames) else {

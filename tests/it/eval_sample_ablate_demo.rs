@@ -299,6 +299,76 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
         rows,
         "interrupted ablation differs from the uninterrupted one"
     );
+
+    // As a job array: one arm per job (--arm, or the index a Slurm array gives), then `collect`. The same
+    // numbers as the arms run one after the other.
+    let jobs = tmp.path().join("abl-jobs");
+    let t = expect_code(&ablate(&jobs, &["--arm", "cat_t"]), 0, "arm cat_t");
+    assert!(t.contains("no evaluation yet for arm(s): cat_c"), "{t}");
+    assert!(
+        !jobs.join("lock").exists(),
+        "one arm does not lock the ablation folder"
+    );
+    let o = cmd("avdc-ablate", &{
+        let mut a = args(&["first-frame", "--config"]);
+        a.extend([p(&tiny_preset()), "--data".into(), p(&dataset())]);
+        a.extend(["--out".into(), p(&jobs)]);
+        a.extend(args(&[
+            "--steps",
+            "2",
+            "--eval-every",
+            "1",
+            "--eval-samples",
+            "2",
+        ]));
+        a.extend(args(&["--eval-steps", "2"]));
+        a.extend(small_with_data(&[]));
+        a
+    })
+    .env("SLURM_ARRAY_TASK_ID", "0")
+    .output()
+    .unwrap();
+    expect_code(&o, 0, "SLURM_ARRAY_TASK_ID=0 (cat_c)");
+    let t = expect_code(
+        &run("avdc-ablate", &args(&["collect", &p(&jobs)])),
+        0,
+        "collect",
+    );
+    assert!(!t.contains("no evaluation yet"), "{t}");
+    assert_eq!(
+        read_results(&jobs),
+        rows,
+        "job array differs from one process"
+    );
+    // An arm the ablation does not have, by name or by array index, is a usage error.
+    let t = expect_code(&ablate(&jobs, &["--arm", "clip"]), 2, "--arm clip");
+    assert!(t.contains("cat_c, cat_t"), "{t}");
+    let o = cmd(
+        "avdc-ablate",
+        &args(&[
+            "first-frame",
+            "--config",
+            &p(&tiny_preset()),
+            "--data",
+            &p(&dataset()),
+            "--out",
+            &p(&jobs),
+        ]),
+    )
+    .env("SLURM_ARRAY_TASK_ID", "2")
+    .output()
+    .unwrap();
+    let t = expect_code(&o, 2, "SLURM_ARRAY_TASK_ID=2");
+    assert!(t.contains("SLURM_ARRAY_TASK_ID"), "{t}");
+    let t = expect_code(
+        &run(
+            "avdc-ablate",
+            &args(&["collect", &p(&tmp.path().join("typo2"))]),
+        ),
+        2,
+        "collect of nothing",
+    );
+    assert!(t.contains("no arm folder"), "{t}");
 }
 
 #[test]

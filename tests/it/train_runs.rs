@@ -240,19 +240,24 @@ fn resume_rules_nan_and_finetune() {
     assert!(t.contains("started run"), "{t}");
     assert_eq!(latest_step(&e), 1);
 
-    // A shape-defining change on resume is refused, naming the key; nothing is trained.
+    // A shape-defining change on resume is a usage error, naming the key; nothing is trained.
     let o = run(
         "avdc-train",
         &resume_args(&e, &["--set", "model.model_channels=64"]),
     );
-    assert!(
-        !o.status.success() && o.status.code() != Some(3),
-        "{}",
-        text(&o)
-    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(
         text(&o).contains("model.model_channels"),
         "key not named: {}",
+        text(&o)
+    );
+    assert_eq!(latest_step(&e), 1);
+    // A mistyped key is blamed on the --set that brought it, not on the run's config file.
+    let o = run("avdc-train", &resume_args(&e, &["--set", "model.bogus=1"]));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("--set model.bogus=1") && text(&o).contains("bogus"),
+        "{}",
         text(&o)
     );
     assert_eq!(latest_step(&e), 1);
@@ -520,6 +525,130 @@ fn an_old_run_folder_moved_to_another_machine_resumes_evaluates_and_finetunes() 
     assert!(ft_cfg.contains("weights = \"ema\""), "{ft_cfg}");
 }
 
+/// `(step, loss, grad_norm)` of two runs agree to `rel` (relative, per value).
+fn assert_losses_close(
+    a: &[(String, String, String)],
+    b: &[(String, String, String)],
+    rel: f64,
+    what: &str,
+) {
+    assert_eq!(a.len(), b.len(), "{what}: {a:?} vs {b:?}");
+    for (x, y) in a.iter().zip(b) {
+        assert_eq!(x.0, y.0, "{what}: steps");
+        for (u, v) in [(&x.1, &y.1), (&x.2, &y.2)] {
+            let (u, v): (f64, f64) = (u.parse().unwrap(), v.parse().unwrap());
+            assert!(
+                (u - v).abs() <= rel * u.abs().max(v.abs()),
+                "{what}: step {}: {u} vs {v}",
+                x.0
+            );
+        }
+    }
+}
+
+/// The largest absolute difference between two checkpoints' online weights.
+fn weights_diff(a: &Path, b: &Path) -> f32 {
+    use avdc_checkpoints::tensors::{TensorData, TensorFile};
+    let read = |p: &Path| TensorFile::read(&p.join("model.safetensors")).unwrap();
+    let (x, y) = (read(a), read(b));
+    assert_eq!(
+        x.tensors.keys().collect::<Vec<_>>(),
+        y.tensors.keys().collect::<Vec<_>>()
+    );
+    let mut worst = 0f32;
+    for (name, t) in &x.tensors {
+        let (TensorData::F32(u), TensorData::F32(v)) = (&t.data, &y.tensors[name].data) else {
+            panic!("{name}: not f32");
+        };
+        for (p, q) in u.iter().zip(v) {
+            worst = worst.max((p - q).abs());
+        }
+    }
+    worst
+}
+
+/// Data parallel on the CPU backend (`--devices cpu,cpu`, two replicas, each on half of the global batch of 4)
+/// trains like one device: the same losses and gradient norms step by step and the same final weights, up to
+/// the order of float sums, because the loader gives the same global batches and the random draws are made
+/// for the whole batch before it is split. A run saved on two devices resumes on one and the other way round,
+/// and sees the same samples. A bad `--devices` is a usage error.
+#[test]
+fn two_devices_train_like_one_and_a_run_resumes_on_any_device_count() {
+    let tmp = tempfile::tempdir().unwrap();
+    let base = |dir: &Path, steps: u64, extra: &[&str]| {
+        let mut a = args(&["--config"]);
+        a.extend([p(&tiny_preset()), "--run".into(), p(dir), "--resume".into()]);
+        let mut sets = small_sets();
+        sets.push(format!("data.path={}", dataset().display()));
+        sets.push("train.batch_size=4".into());
+        sets.push("train.steps=6".into());
+        a.extend(set_args(&sets));
+        a.extend(["--max-steps".into(), steps.to_string()]);
+        a.extend(args(extra));
+        a
+    };
+    let go = |dir: &Path, steps: u64, extra: &[&str], what: &str| {
+        let t = expect_code(&run("avdc-train", &base(dir, steps, extra)), 0, what);
+        assert_eq!(latest_step(dir), steps, "{what}: {t}");
+        t
+    };
+    let one = tmp.path().join("one");
+    go(&one, 6, &[], "one device");
+    let two = tmp.path().join("two");
+    let t = go(&two, 6, &["--devices", "cpu,cpu"], "two devices");
+    assert!(
+        t.contains("data parallel over 2 devices: global batch 4, 2 per device"),
+        "{t}"
+    );
+    let two_then_one = tmp.path().join("two-then-one");
+    go(
+        &two_then_one,
+        3,
+        &["--devices", "cpu,cpu"],
+        "two devices, first half",
+    );
+    go(&two_then_one, 6, &[], "one device, second half");
+    let one_then_two = tmp.path().join("one-then-two");
+    go(&one_then_two, 3, &[], "one device, first half");
+    go(
+        &one_then_two,
+        6,
+        &["--devices", "cpu,cpu"],
+        "two devices, second half",
+    );
+
+    let reference = loss_rows(&one.join("metrics.csv"));
+    assert_eq!(reference.len(), 6);
+    // Float sums in another order only: a relative 1e-4 on the loss and the gradient norm.
+    for dir in [&two, &two_then_one, &one_then_two] {
+        assert_losses_close(
+            &reference,
+            &loss_rows(&dir.join("metrics.csv")),
+            1e-4,
+            &p(dir),
+        );
+        let d = weights_diff(&ckpt(&one, 6), &ckpt(dir, 6));
+        assert!(d < 1e-5, "{}: final weights differ by {d}", p(dir));
+        // Every step saw full global batches, the same samples.
+        let m = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        assert!(m.lines().skip(1).all(|l| l.ends_with(",4")), "{m}");
+    }
+
+    // Bad lists and a global batch that does not split are usage errors, before anything is written.
+    let bad = tmp.path().join("bad");
+    for (extra, needle) in [
+        (vec!["--devices", "cpu,tpu"], "tpu"),
+        (vec!["--devices", "cpu,"], "empty"),
+        (vec!["--devices", "cpu,cpu,cpu"], "train.batch_size = 4"),
+        (vec!["--devices", "cpu", "--device", "cpu"], "--device"),
+    ] {
+        let o = run("avdc-train", &base(&bad, 1, &extra));
+        let t = expect_code(&o, 2, &format!("{extra:?}"));
+        assert!(t.contains(needle), "{extra:?}: {t}");
+        assert!(!bad.join("config.toml").exists(), "{extra:?} wrote a run");
+    }
+}
+
 /// `avdc-train describe --json` on the paper presets gives the paper's parameter counts.
 #[test]
 fn describe_cli_counts_paper_presets() {
@@ -547,6 +676,77 @@ fn describe_cli_counts_paper_presets() {
 /// Runs `avdc-data ARGS`.
 fn data(a: &[String]) -> std::process::Output {
     run("avdc-data", a)
+}
+
+/// The README's `avdc-data sample` and `embed-text` commands: the clips the loader plans, from a preset (its
+/// sampler, clip length and preprocessing) or from `--sampler`/`--frames`, with strips; and the text cache a
+/// preset's encoder writes, which a run with the same encoder then uses.
+#[test]
+fn data_sample_and_embed_text_take_a_preset_or_typed_flags() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    ingest_support::copy_tree(&dataset(), &ds);
+    let strips = tmp.path().join("strips");
+    let mut a = args(&["sample"]);
+    a.extend([p(&ds), "--config".into(), p(&tiny_preset())]);
+    a.extend(args(&["--count", "3", "--json", "--out"]));
+    a.push(p(&strips));
+    let o = data(&a);
+    let t = expect_code(&o, 0, "sample --config");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    assert_eq!(lines.len(), 3, "{t}");
+    // tiny-cpu: adaptive sampling of model.sample_per_seq = 8 frames, ending on the video's last frame.
+    for l in &lines {
+        let idx = l["indices"].as_array().unwrap();
+        assert_eq!(idx.len(), 8, "{l}");
+        assert_eq!(
+            idx.last().unwrap().as_u64(),
+            Some(l["length"].as_u64().unwrap() - 1),
+            "{l}"
+        );
+    }
+    let png = std::fs::read_dir(&strips).unwrap().count();
+    assert_eq!(png, 3, "one strip per clip");
+    // The same through the typed flags; a bad sampler name is a usage error listing the choices.
+    let mut a = args(&["sample"]);
+    a.push(p(&ds));
+    a.extend(args(&[
+        "--sampler",
+        "uniform",
+        "--frames",
+        "7",
+        "--count",
+        "2",
+    ]));
+    expect_code(&data(&a), 0, "sample --sampler uniform");
+    let mut a = args(&["sample"]);
+    a.push(p(&ds));
+    a.extend(args(&["--sampler", "unifrom", "--frames", "7"]));
+    let t = expect_code(&data(&a), 2, "bad --sampler");
+    assert!(t.contains("adaptive") && t.contains("frameskip"), "{t}");
+
+    // embed-text with the preset's encoder (tiny-cpu: the random CLIP) writes the dataset's text cache.
+    let mut a = args(&["embed-text"]);
+    a.extend([p(&ds), "--config".into(), p(&tiny_preset())]);
+    let t = expect_code(&data(&a), 0, "embed-text --config");
+    assert!(t.contains("distinct texts encoded"), "{t}");
+    let caches: Vec<_> = std::fs::read_dir(&ds)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("text-cache-"))
+        .collect();
+    assert_eq!(caches.len(), 1, "one cache file");
+    // A run with the same encoder uses it.
+    let r = tmp.path().join("run");
+    let t = expect_code(
+        &run("avdc-train", &train_on(&ds, &r, &["--max-steps", "1"])),
+        0,
+        "train on the cached texts",
+    );
+    assert!(t.contains("cached embeddings"), "{t}");
 }
 
 /// `avdc-train` args for a new run on dataset `ds` (tiny, small sets) plus `extra`.

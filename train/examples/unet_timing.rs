@@ -21,7 +21,7 @@ fn inputs(
         Tensor::random([b, 3 * f, h, w], normal, device),
         Tensor::random([b, 3, h, w], Distribution::Uniform(0.0, 1.0), device),
         Tensor::from_ints([17i64, 63][..b.min(2)].to_vec().as_slice(), device),
-        Tensor::random([b, cfg.text_len, cfg.task_token_channels], normal, device),
+        Tensor::random([b, 77, cfg.task_token_channels], normal, device),
     )
 }
 

@@ -10,7 +10,9 @@
 //! those of earlier versions, so readers of them keep working) and `OUT/plot.png` / `OUT/plot.svg` (MSE vs step with standard-error bars,
 //! one line per arm, like Figure 12) are redrawn from those files at the end of every invocation. A time budget
 //! or a signal stops at a step boundary; the next invocation picks up where it stopped; re-running a finished
-//! ablation only redraws the outputs.
+//! ablation only redraws the outputs. Arms need no gradient sync, so a scheduler may run them as a job array,
+//! one arm per job ([`AblateOptions::arms`] holding one), and [`collect`] draws the results of whichever arm
+//! folders exist.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -154,8 +156,10 @@ pub struct AblateOptions {
     pub eval_steps: Option<SamplingSteps>,
     /// Stop (at a step boundary, after a checkpoint) before this much wall time.
     pub time_budget: Option<Duration>,
-    /// The device.
+    /// The device (of evaluation, and the model's in training).
     pub device: Device,
+    /// Data parallel training of each arm over these devices (`TrainOptions::devices`).
+    pub devices: Vec<Device>,
     /// SIGTERM/SIGINT flag.
     pub stop: StopFlag,
     /// Command line (for the locks).
@@ -227,6 +231,8 @@ pub struct AblateSummary {
     pub plot_png: PathBuf,
     /// `OUT/plot.svg`.
     pub plot_svg: PathBuf,
+    /// Arms with no evaluation in `OUT` yet (not started, or run elsewhere and not copied back).
+    pub missing: Vec<String>,
 }
 
 fn read_points(path: &Path) -> Result<Vec<EvalPoint>, TrainError> {
@@ -255,10 +261,14 @@ fn latest_step(run: &Path) -> Result<u64, TrainError> {
 /// damaged dataset, a bad preset) removes the output folder it created, lock file included.
 pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
     let created = !opts.out.exists();
-    if !avdc_checkpoints::lock::owns_folder(&opts.out, avdc_checkpoints::lock::RUN_MARKERS) {
+    // An ablation's folder holds its arms' run folders and results beside the run markers.
+    let mut markers = avdc_checkpoints::lock::RUN_MARKERS.to_vec();
+    markers.extend(opts.ablation.arms());
+    markers.push("results.csv");
+    if !avdc_checkpoints::lock::owns_folder(&opts.out, &markers) {
         return Err(avdc_checkpoints::LockError::NotOwned {
             path: opts.out.clone(),
-            markers: avdc_checkpoints::lock::RUN_MARKERS.join(", "),
+            markers: markers.join(", "),
         }
         .into());
     }
@@ -266,8 +276,18 @@ pub fn ablate(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
         path: opts.out.clone(),
         source,
     })?;
-    // One ablation process per output folder (each arm's run folder has its own lock as well).
-    let lock = avdc_checkpoints::RunLock::acquire(&opts.out, &opts.command)?;
+    // All arms: one ablation process per output folder. One arm of a job array (`--arm`): arms run at the
+    // same time, so only the arm's own run folder is locked (by the training); the results are redrawn with
+    // atomic writes from what the arm folders hold.
+    let all = opts.arms.len() == opts.ablation.arms().len();
+    let lock = if all {
+        Some(avdc_checkpoints::RunLock::acquire(
+            &opts.out,
+            &opts.command,
+        )?)
+    } else {
+        None
+    };
     let result = ablate_locked(opts);
     let arm_started = opts
         .arms
@@ -376,6 +396,7 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                 time_budget: budget,
                 command: opts.command.clone(),
                 stop: opts.stop.clone(),
+                devices: opts.devices.clone(),
                 ..TrainOptions::new(run.clone(), opts.device.clone())
             })?;
             if matches!(outcome.reason, StopReason::TimeBudget | StopReason::Signal) {
@@ -384,22 +405,37 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
             }
         }
     }
-    let names: Vec<&str> = opts.arms.iter().map(|a| a.name.as_str()).collect();
-    write_outputs(opts, &names, finished)
+    collect(opts.ablation, &opts.out, finished)
 }
 
-fn write_outputs(
-    opts: &AblateOptions,
-    arms: &[&str],
+/// The ablation whose arm folders `out` holds (`None`: no arm folder).
+pub fn ablation_in(out: &Path) -> Option<Ablation> {
+    [Ablation::FirstFrame, Ablation::TextEncoder]
+        .into_iter()
+        .find(|a| a.arms().iter().any(|arm| out.join(arm).is_dir()))
+}
+
+/// Redraws `OUT/results.csv` and the plot from the arm folders `OUT/<arm>/evals.json` that exist, naming the
+/// arms that have none: what every invocation does at its end, and `avdc-ablate collect` on its own after
+/// the arms ran as separate jobs (each `--arm`, on whichever machines). `finished` says whether this
+/// invocation's arms all reached their last step.
+pub fn collect(
+    ablation: Ablation,
+    out: &Path,
     finished: bool,
 ) -> Result<AblateSummary, TrainError> {
+    let arms = ablation.arms();
+    let mut missing = Vec::new();
     let mut rows = Vec::new();
     let mut csv = String::from(
         "arm,step,mse_mean,mse_stderr,n,psnr_mean,psnr_stderr,ssim_mean,ssim_stderr\n",
     );
     let mut series = Vec::new();
     for arm in arms {
-        let points = read_points(&opts.out.join(arm).join("evals.json"))?;
+        let points = read_points(&out.join(arm).join("evals.json"))?;
+        if points.is_empty() {
+            missing.push(arm.to_string());
+        }
         for p in &points {
             csv.push_str(&format!(
                 "{arm},{},{:.6e},{:.6e},{},{},{},{},{}\n",
@@ -422,10 +458,10 @@ fn write_outputs(
                 .collect(),
         });
     }
-    let results_csv = opts.out.join("results.csv");
+    let results_csv = out.join("results.csv");
     crate::trainer::write_file(&results_csv, csv.as_bytes())?;
     let plot = Plot {
-        title: match opts.ablation {
+        title: match ablation {
             Ablation::FirstFrame => "First-frame conditioning: last-frame MSE".into(),
             Ablation::TextEncoder => "Text encoder: last-frame MSE".into(),
         },
@@ -434,7 +470,7 @@ fn write_outputs(
         series,
         log_y: false,
     };
-    let stem = opts.out.join("plot");
+    let stem = out.join("plot");
     let (plot_png, plot_svg) = plot.write(&stem).map_err(|source| TrainError::Io {
         path: stem.with_extension("png"),
         source,
@@ -445,5 +481,6 @@ fn write_outputs(
         results_csv,
         plot_png,
         plot_svg,
+        missing,
     })
 }

@@ -130,6 +130,9 @@ pub fn machine_busy_seconds() -> f64 {
     busy / 100.0
 }
 
+/// Text tokens per sample of the benchmark's random conditioning: CLIP's padded length.
+const BENCH_TEXT_LEN: usize = 77;
+
 /// Runs the benchmark.
 pub fn bench(
     cfg: &RunConfig,
@@ -172,7 +175,7 @@ pub fn bench(
         let x = data([batch, 3 * f, h, w], &ad);
         let xc = data([batch, 3, h, w], &ad);
         let tokens = Tensor::<3>::random(
-            [batch, m.text_len.min(77), m.task_token_channels],
+            [batch, BENCH_TEXT_LEN, m.task_token_channels],
             Distribution::Normal(0.0, 1.0),
             &ad,
         );
@@ -181,8 +184,16 @@ pub fn bench(
             busy0 = machine_busy_seconds();
         }
         let t0 = Instant::now();
-        let part =
-            crate::trainer::step::loss_and_grads(&model, &diffusion, x, xc, tokens, &mut rng, 1)?;
+        let part = crate::trainer::step::loss_and_grads(
+            &model,
+            &diffusion,
+            x,
+            xc,
+            tokens,
+            &mut rng,
+            1,
+            &[],
+        )?;
         replicas = part.replicas;
         let grads = part.grads;
         let t1 = Instant::now();
@@ -211,7 +222,7 @@ pub fn bench(
     let eval_model = model.valid();
     let xc = data([sample_batch, 3, h, w], device);
     let tokens = Tensor::<3>::random(
-        [sample_batch, m.text_len.min(77), m.task_token_channels],
+        [sample_batch, BENCH_TEXT_LEN, m.task_token_channels],
         Distribution::Normal(0.0, 1.0),
         device,
     );
@@ -628,7 +639,7 @@ pub fn ops_series(
     };
     let tok = |dev: &Device| {
         Tensor::<3>::random(
-            [batch, m.text_len.min(77), m.task_token_channels],
+            [batch, BENCH_TEXT_LEN, m.task_token_channels],
             Distribution::Normal(0.0, 1.0),
             dev,
         )

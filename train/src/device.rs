@@ -1,85 +1,129 @@
-//! `--device`: which burn backend runs the model, chosen at run time (burn 0.22's `Device`).
+//! `--device` and `--devices`: which burn backend runs the model, chosen at run time (burn 0.22's `Device`).
 //!
 //! `cpu` (alias `flex`) is burn's pure-Rust `flex` CPU backend, the default: much faster per training step
 //! than `ndarray` on this model's building blocks (`docs/benchmarks.md#history-the-model-on-the-cpu`). GPU backends
-//! exist only when the crate was built with
-//! the matching cargo feature (`vulkan`, `wgpu`, `cuda`); asking for one that was not compiled in is an error
-//! that says which feature to build with.
+//! exist only when the crate was built with the matching cargo feature (`vulkan`, `wgpu`, `cuda`); asking for one
+//! that was not compiled in is an error that says which feature to build with. `vulkan:N`, `wgpu:N` and `cuda:N`
+//! pick the N-th GPU (`vulkan` alone: the best one burn finds).
+//!
+//! A `--devices` list is the replicas of data-parallel training ([`crate::parallel`]): each GPU at most once,
+//! while `cpu` may repeat (`cpu,cpu` is two replicas on the CPU backend, sharing its threads).
 
 use burn::tensor::Device;
 
-/// A `--device` value that cannot be used.
+/// A `--device` or `--devices` value that cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum DeviceError {
     /// Unknown name.
-    #[error("unknown --device {0:?} (expected cpu, flex, vulkan, wgpu, cuda or cuda:N)")]
+    #[error("unknown device {0:?} (expected cpu, flex, vulkan[:N], wgpu[:N], cuda or cuda:N)")]
     Unknown(String),
     /// Known, but this binary was built without it.
     #[error(
-        "--device {name}: this build has no {name} backend; rebuild with `--features {feature}`"
+        "device {name}: this build has no {backend} backend; rebuild with `--features {backend}`"
     )]
     NotBuilt {
         /// The device asked for.
         name: String,
-        /// The cargo feature that adds it.
-        feature: &'static str,
+        /// The backend and the cargo feature that adds it.
+        backend: &'static str,
     },
+    /// A GPU named twice in a `--devices` list.
+    #[error("--devices names {0} twice: each GPU can hold one replica (only cpu may repeat)")]
+    Duplicate(String),
+    /// An empty `--devices` list or entry.
+    #[error("--devices {0:?}: an empty device name")]
+    Empty(String),
+}
+
+/// `name` split into its backend and GPU index (`vulkan:1` → `("vulkan", Some(1))`), lower-cased.
+fn backend_and_index(name: &str) -> Result<(String, Option<usize>), DeviceError> {
+    let lower = name.trim().to_ascii_lowercase();
+    match lower.split_once(':') {
+        None => Ok((lower, None)),
+        Some((backend, index)) => {
+            let index = index
+                .parse()
+                .map_err(|_| DeviceError::Unknown(name.to_string()))?;
+            Ok((backend.to_string(), Some(index)))
+        }
+    }
 }
 
 /// Parses `--device` into a burn device (without autodiff; the trainer adds it).
 pub fn parse_device(name: &str) -> Result<Device, DeviceError> {
-    let lower = name.trim().to_ascii_lowercase();
-    match lower.as_str() {
-        "cpu" | "flex" => Ok(Device::flex()),
-        "vulkan" => {
+    let (backend, index) = backend_and_index(name)?;
+    let not_built = |backend| DeviceError::NotBuilt {
+        name: name.trim().to_string(),
+        backend,
+    };
+    match (backend.as_str(), index) {
+        ("cpu" | "flex", None) => Ok(Device::flex()),
+        ("vulkan", _) => {
             #[cfg(feature = "vulkan")]
             {
-                Ok(Device::vulkan(burn::tensor::DeviceKind::default()))
+                Ok(Device::vulkan(gpu_kind(index)))
             }
             #[cfg(not(feature = "vulkan"))]
             {
-                Err(DeviceError::NotBuilt {
-                    name: lower,
-                    feature: "vulkan",
-                })
+                Err(not_built("vulkan"))
             }
         }
-        "wgpu" => {
+        ("wgpu", _) => {
             #[cfg(feature = "wgpu")]
             {
-                Ok(Device::wgpu(burn::tensor::DeviceKind::default()))
+                Ok(Device::wgpu(gpu_kind(index)))
             }
             #[cfg(not(feature = "wgpu"))]
             {
-                Err(DeviceError::NotBuilt {
-                    name: lower,
-                    feature: "wgpu",
-                })
+                Err(not_built("wgpu"))
             }
         }
-        s if s == "cuda" || s.starts_with("cuda:") => {
+        ("cuda", _) => {
             #[cfg(feature = "cuda")]
             {
-                let index: usize = s
-                    .strip_prefix("cuda:")
-                    .map(|i| {
-                        i.parse()
-                            .map_err(|_| DeviceError::Unknown(name.to_string()))
-                    })
-                    .transpose()?
-                    .unwrap_or(0);
-                Ok(Device::cuda(index))
+                Ok(Device::cuda(index.unwrap_or(0)))
             }
             #[cfg(not(feature = "cuda"))]
             {
-                Err(DeviceError::NotBuilt {
-                    name: lower,
-                    feature: "cuda",
-                })
+                Err(not_built("cuda"))
             }
         }
         _ => Err(DeviceError::Unknown(name.to_string())),
     }
+}
+
+/// The GPU of index `index` (the N-th discrete GPU), or the best one burn finds.
+#[cfg(any(feature = "vulkan", feature = "wgpu"))]
+fn gpu_kind(index: Option<usize>) -> burn::tensor::DeviceKind {
+    index.map_or(burn::tensor::DeviceKind::default(), |i| {
+        burn::tensor::DeviceKind::DiscreteGpu(i)
+    })
+}
+
+/// Checks a `--devices` list's names: none empty, no GPU twice (`vulkan` and `vulkan:0` count as the same
+/// only when written the same way; `cpu` may repeat).
+pub fn check_device_list(names: &[String]) -> Result<(), DeviceError> {
+    let mut seen: Vec<(String, Option<usize>)> = Vec::new();
+    for name in names {
+        if name.trim().is_empty() {
+            return Err(DeviceError::Empty(names.join(",")));
+        }
+        let id = backend_and_index(name)?;
+        if matches!(id.0.as_str(), "cpu" | "flex") {
+            continue;
+        }
+        if seen.contains(&id) {
+            return Err(DeviceError::Duplicate(name.trim().to_string()));
+        }
+        seen.push(id);
+    }
+    Ok(())
+}
+
+/// Parses a `--devices` list (checked with [`check_device_list`]).
+pub fn parse_device_list(names: &[String]) -> Result<Vec<Device>, DeviceError> {
+    check_device_list(names)?;
+    names.iter().map(|n| parse_device(n)).collect()
 }
 
 #[cfg(test)]
@@ -90,14 +134,31 @@ mod tests {
     fn cpu_parses_and_unknown_is_named() {
         assert!(parse_device("cpu").is_ok());
         assert!(parse_device("FLEX").is_ok());
-        let e = parse_device("tpu").unwrap_err().to_string();
-        assert!(e.contains("tpu"), "{e}");
+        for bad in ["tpu", "cpu:1", "cuda:x"] {
+            let e = parse_device(bad).unwrap_err().to_string();
+            assert!(e.contains(bad), "{e}");
+        }
         #[cfg(not(feature = "vulkan"))]
-        assert!(
-            parse_device("vulkan")
-                .unwrap_err()
-                .to_string()
-                .contains("--features vulkan")
-        );
+        for name in ["vulkan", "vulkan:1"] {
+            let e = parse_device(name).unwrap_err().to_string();
+            assert!(e.contains("--features vulkan"), "{e}");
+        }
+    }
+
+    #[test]
+    fn device_lists_refuse_a_gpu_twice_but_not_the_cpu() {
+        let list = |s: &str| s.split(',').map(String::from).collect::<Vec<_>>();
+        check_device_list(&list("cpu,cpu")).unwrap();
+        check_device_list(&list("cuda:0,cuda:1")).unwrap();
+        check_device_list(&list("vulkan:0,vulkan:1")).unwrap();
+        for bad in ["cuda:0,cuda:0", "vulkan:1,VULKAN:1", "wgpu,wgpu"] {
+            let e = check_device_list(&list(bad)).unwrap_err();
+            assert!(matches!(e, DeviceError::Duplicate(_)), "{bad}: {e}");
+        }
+        assert!(matches!(
+            check_device_list(&list("cpu,")),
+            Err(DeviceError::Empty(_))
+        ));
+        assert_eq!(parse_device_list(&list("cpu,cpu")).unwrap().len(), 2);
     }
 }

@@ -68,6 +68,29 @@ pub fn slices(batch: usize, r: usize) -> Vec<Range<usize>> {
     out
 }
 
+/// The pools of `r` replicas sharing `threads` threads (each at least one), made once per process; none for
+/// one replica (it runs in the calling pool).
+fn replica_pools(threads: usize, r: usize) -> Option<PoolSet> {
+    if r <= 1 {
+        return None;
+    }
+    let mut cache = pool_cache().lock().unwrap_or_else(|e| e.into_inner());
+    let pools = cache.entry((threads, r)).or_insert_with(|| {
+        Arc::new(
+            (0..r)
+                .map(|i| {
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads_of(threads, r, i).max(1))
+                        .thread_name(move |k| format!("avdc-replica-{i}.{k}"))
+                        .build()
+                        .expect("a replica's thread pool (out of threads?)")
+                })
+                .collect(),
+        )
+    });
+    Some(pools.clone())
+}
+
 /// How a batch of `batch` samples is spread over the threads of the calling pool.
 #[derive(Debug, Clone)]
 pub struct Split {
@@ -88,29 +111,23 @@ impl Split {
     pub fn with_threads(batch: usize, threads: usize) -> Split {
         let threads = threads.max(1);
         let r = replicas_for(batch, threads);
-        let pools = (r > 1).then(|| {
-            let mut cache = pool_cache().lock().unwrap_or_else(|e| e.into_inner());
-            cache
-                .entry((threads, r))
-                .or_insert_with(|| {
-                    Arc::new(
-                        (0..r)
-                            .map(|i| {
-                                rayon::ThreadPoolBuilder::new()
-                                    .num_threads(threads_of(threads, r, i))
-                                    .thread_name(move |k| format!("avdc-replica-{i}.{k}"))
-                                    .build()
-                                    .expect("a replica's thread pool (out of threads?)")
-                            })
-                            .collect(),
-                    )
-                })
-                .clone()
-        });
         Split {
             slices: slices(batch, r),
             threads,
-            pools,
+            pools: replica_pools(threads, r),
+        }
+    }
+
+    /// The split of a batch of `batch` over `n` devices (data parallel): `n` equal slices, replica `i` for
+    /// device `i`, each in a pool of its share of the calling pool's threads (at least one). `batch` must be a
+    /// multiple of `n` (the trainer checks it first, naming both numbers).
+    pub fn over_devices(batch: usize, n: usize) -> Split {
+        let threads = rayon::current_num_threads().max(1);
+        let n = n.max(1);
+        Split {
+            slices: slices(batch, n),
+            threads,
+            pools: replica_pools(threads, n),
         }
     }
 
@@ -166,7 +183,8 @@ pub fn fresh_leaves<M: Module>(module: M) -> M {
     module.map(&mut Fresh)
 }
 
-/// The element-wise sum of the replicas' gradients, parameter by parameter, added in replica order.
+/// The element-wise sum of the replicas' gradients, parameter by parameter, added in replica order on the
+/// device of the first replica's gradient (data parallel: each other replica's gradient is moved there first).
 pub fn sum_grads<M: Module>(module: &M, parts: Vec<GradientsParams>) -> GradientsParams {
     struct Sum {
         parts: Vec<GradientsParams>,
@@ -179,7 +197,10 @@ pub fn sum_grads<M: Module>(module: &M, parts: Vec<GradientsParams>) -> Gradient
                 if let Some(g) = p.remove::<D>(param.id) {
                     acc = Some(match acc {
                         None => g,
-                        Some(a) => a + g,
+                        Some(a) => {
+                            let device = a.device();
+                            a + g.to_device(&device)
+                        }
                     });
                 }
             }

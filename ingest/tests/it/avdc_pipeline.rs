@@ -331,7 +331,7 @@ fn shard_files(dir: &Path) -> Vec<(String, Vec<u8>)> {
 }
 
 /// With several jobs the pool thread that parks the next unit writes it (`pipeline/work.rs`); an error while
-/// writing (here `--stop-after-shards` and `--strict`) must stop every worker, surface as the run's error and
+/// writing (here the `AVDC_FAULT_STOP_AFTER_SHARDS` test hook and `--strict`) must stop every worker, surface as the run's error and
 /// leave a folder that `--resume` completes to the bytes of an uninterrupted run.
 #[test]
 fn errors_while_writing_stop_every_job_count_the_same_way() {

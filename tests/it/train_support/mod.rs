@@ -94,7 +94,8 @@ pub fn cmd(name: &str, args: &[String]) -> Command {
     let mut c = Command::new(bin(name));
     c.args(args)
         .current_dir(root())
-        .env_remove("AVDC_FAULT_CHECKPOINT_AFTER_FILES");
+        .env_remove("AVDC_FAULT_CHECKPOINT_AFTER_FILES")
+        .env_remove("SLURM_ARRAY_TASK_ID");
     c
 }
 

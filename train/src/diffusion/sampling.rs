@@ -257,7 +257,7 @@ impl GaussianDiffusion {
     ) -> Result<SampleOutput, DiffusionError> {
         if sampling_timesteps == 0 || sampling_timesteps > self.timesteps() {
             return Err(DiffusionError::Config {
-                key: "sampling_timesteps",
+                key: "sampling steps (sample.steps, --steps)",
                 value: sampling_timesteps.to_string(),
                 reason: "must be in 1..=timesteps",
             });

@@ -105,7 +105,7 @@ pub struct SweepSettings {
     pub eval_set: String,
     /// Weights.
     pub weights: WeightsChoice,
-    /// `--sampling` steps as asked (`null`: each checkpoint's configured default).
+    /// `--steps` as asked (`null`: each checkpoint's configured `sample.steps`).
     pub sampling_steps: Option<crate::trainer::config::SamplingSteps>,
     /// `--guidance` as asked (`null`: the configured default).
     pub guidance: Option<f64>,

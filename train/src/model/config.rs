@@ -93,9 +93,6 @@ pub struct UnetConfig {
     /// text encoder's width, which a run config states once, in `[text]`, and `RunConfig::unet` fills in.
     #[serde(skip)]
     pub task_token_channels: usize,
-    /// Text length in tokens the data pipeline pads to (CLIP: 77); at most
-    /// `perceiver.max_seq_len`.
-    pub text_len: usize,
     /// First-frame conditioning mode.
     #[serde(default)]
     pub conditioning: Conditioning,
@@ -198,12 +195,6 @@ impl UnetConfig {
             return bad("task_token_channels", "must be > 0".into());
         }
         let p = &self.perceiver;
-        if self.text_len == 0 || self.text_len > p.max_seq_len {
-            return bad(
-                "text_len",
-                format!("{} must be in 1..={}", self.text_len, p.max_seq_len),
-            );
-        }
         if p.depth == 0 || p.heads == 0 || p.dim_head == 0 || p.ff_mult == 0 {
             return bad(
                 "perceiver",

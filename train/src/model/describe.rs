@@ -145,7 +145,7 @@ impl ModelDescription {
         let c = &self.config;
         let mut out = format!(
             "AvdcUnet: {}×{} frames, T = {} ({} predicted), conditioning {:?}, C0 {}, mult {:?}, \
-             {} res blocks, attention at {:?}, {} ch/head, tokens {}×{}\n",
+             {} res blocks, attention at {:?}, {} ch/head, tokens of width {}\n",
             c.image_size[0],
             c.image_size[1],
             c.sample_per_seq,
@@ -156,7 +156,6 @@ impl ModelDescription {
             c.num_res_blocks,
             c.attention_resolutions,
             c.num_head_channels,
-            c.text_len,
             c.task_token_channels,
         );
         for m in self.modules.iter().filter(|m| m.depth <= max_depth) {

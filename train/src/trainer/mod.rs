@@ -148,16 +148,3 @@ pub fn write_file(path: &std::path::Path, bytes: &[u8]) -> Result<(), TrainError
 pub fn short_digest(digest: &str) -> &str {
     &digest[..16.min(digest.len())]
 }
-
-impl TrainError {
-    /// The process exit code for this error: 3 when the run is locked by another process, 2 for a value out of
-    /// range or a `--run`/`--out` folder that is not the tool's own, else 1.
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            TrainError::Locked(avdc_checkpoints::LockError::NotOwned { .. }) => 2,
-            TrainError::Locked(_) => 3,
-            TrainError::Usage { .. } => 2,
-            _ => 1,
-        }
-    }
-}

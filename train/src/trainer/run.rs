@@ -51,8 +51,11 @@ pub struct TrainOptions {
     pub max_steps: Option<u64>,
     /// Checkpoint and stop before this much wall time has passed.
     pub time_budget: Option<Duration>,
-    /// The device (without autodiff).
+    /// The device (without autodiff): the model's, the optimizer's and, with `devices`, the first replica's.
     pub device: Device,
+    /// Data parallel: the replicas' devices, the first being `device` (`train.batch_size` is the global batch,
+    /// split into equal slices, one per device); empty or one for `device` alone.
+    pub devices: Vec<Device>,
     /// Initial weights for a new run (fine-tuning): online weights as safetensors bytes.
     pub init_weights: Option<Vec<u8>>,
     /// The command line, recorded in the lock.
@@ -74,6 +77,7 @@ impl TrainOptions {
             max_steps: None,
             time_budget: None,
             device,
+            devices: Vec::new(),
             init_weights: None,
             command: String::new(),
             stop: StopFlag::never(),
@@ -150,6 +154,16 @@ fn resolve_config(opts: &TrainOptions) -> Result<(RunConfig, bool), TrainError> 
     cfg.validate()?;
     if let Some(base) = base {
         base.check_resume(&cfg, &opts.run)?;
+    }
+    let n = opts.devices.len();
+    if n > 1 && !cfg.train.batch_size.is_multiple_of(n) {
+        return Err(TrainError::Usage {
+            flag: "--devices",
+            reason: format!(
+                "train.batch_size = {} does not split into {n} equal slices, one per device (the batch is the global one: give a multiple of {n})",
+                cfg.train.batch_size
+            ),
+        });
     }
     Ok((cfg, existed))
 }
@@ -251,6 +265,7 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let store = CheckpointStore::open(&opts.run)?;
     store.clean_stale()?;
     let mut log = vec![data::describe_check(&check)];
+    log.extend(describe_devices(opts, &cfg));
     let mut s = match store.load_latest()? {
         Some(ck) => resume(ck, cfg, &unet, &inputs, opts, &mut log)?,
         None => {
@@ -295,24 +310,12 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
     let mut timing = Timing::new(&s.model);
     let mut last_loss = None;
     let reason = loop {
-        if s.step >= stop_at {
-            break if s.step >= target {
-                StopReason::Finished
-            } else {
-                StopReason::MaxSteps
-            };
-        }
-        if opts.stop.is_set() {
-            break StopReason::Signal;
-        }
-        if let Some(budget) = opts.time_budget
-            && !timing.room_for_step(&s.cfg, s.step + 1, t0.elapsed(), budget)
-        {
-            break StopReason::TimeBudget;
+        if let Some(reason) = stop_before_next(opts, &s, stop_at, &timing, t0) {
+            break reason;
         }
         let ts = Instant::now();
         let row;
-        (s, row) = s.train_step(&mut loader, &mut embedder, &diffusion, &ad)?;
+        (s, row) = s.train_step(&mut loader, &mut embedder, &diffusion, &ad, &opts.devices)?;
         timing.stepped(ts.elapsed().as_secs_f64());
         last_loss = Some(row.loss);
         metrics.append(&row).map_err(|source| TrainError::Io {
@@ -358,6 +361,43 @@ fn train_locked(opts: &TrainOptions) -> Result<TrainOutcome, TrainError> {
         checkpoint: s.checkpoint,
         last_loss,
     })
+}
+
+/// The log line of a data-parallel run.
+fn describe_devices(opts: &TrainOptions, cfg: &RunConfig) -> Option<String> {
+    let n = opts.devices.len();
+    (n > 1).then(|| {
+        format!(
+            "data parallel over {n} devices: global batch {}, {} per device",
+            cfg.train.batch_size,
+            cfg.train.batch_size / n
+        )
+    })
+}
+
+/// Why the loop stops before the next step, if it does: `train.steps` or `--max-steps` reached, a signal, or
+/// no room in the time budget for one more step and the final checkpoint.
+fn stop_before_next(
+    opts: &TrainOptions,
+    s: &Session,
+    stop_at: u64,
+    timing: &Timing,
+    t0: Instant,
+) -> Option<StopReason> {
+    if s.step >= stop_at {
+        return Some(if s.step >= s.cfg.train.steps {
+            StopReason::Finished
+        } else {
+            StopReason::MaxSteps
+        });
+    }
+    if opts.stop.is_set() {
+        return Some(StopReason::Signal);
+    }
+    let over = opts
+        .time_budget
+        .is_some_and(|budget| !timing.room_for_step(&s.cfg, s.step + 1, t0.elapsed(), budget));
+    over.then_some(StopReason::TimeBudget)
 }
 
 /// A new run at step 0: the seed's weights (or the fine-tuning's initial ones), a fresh Adam and EMA.
@@ -477,6 +517,7 @@ impl Session {
         embedder: &mut avdc_text::TextEmbedder,
         diffusion: &GaussianDiffusion,
         ad: &Device,
+        devices: &[Device],
     ) -> Result<(Session, Row), TrainError> {
         let ts = Instant::now();
         let accum = self.cfg.train.grad_accum;
@@ -490,8 +531,16 @@ impl Session {
             let tokens = embedder.embed_tensor(&batch.tasks, ad)?;
             let x = tensor4(batch.x, batch.x_shape, ad);
             let xc = tensor4(batch.x_cond, batch.x_cond_shape, ad);
-            let part =
-                step::loss_and_grads(&self.model, diffusion, x, xc, tokens, &mut self.rng, accum)?;
+            let part = step::loss_and_grads(
+                &self.model,
+                diffusion,
+                x,
+                xc,
+                tokens,
+                &mut self.rng,
+                accum,
+                devices,
+            )?;
             loss += part.loss;
             grads.push(part.grads);
         }

@@ -48,7 +48,6 @@ fn every_preset_loads_and_is_consistent() {
     assert_eq!(tiny.model.num_res_blocks, 1);
     assert_eq!(tiny.model.attention_resolutions, vec![4]);
     assert_eq!(tiny.model.num_head_channels, 32);
-    assert_eq!(tiny.model.text_len, 77);
     // The token width is the random encoder's.
     assert_eq!(tiny.text.token_width().unwrap(), 512);
     assert_eq!(tiny.unet(512).task_token_channels, 512);
@@ -187,4 +186,17 @@ fn resume_allows_schedule_keys_and_refuses_shape_keys() {
     // The hash identifies the resolved config.
     assert_eq!(saved.hash(), RunConfig::load(&p, &[]).unwrap().hash());
     assert_ne!(saved.hash(), longer.hash());
+}
+
+/// The fine-tuning preset starts from a Bridge run, so it has Bridge's model, diffusion, clip sampler,
+/// preprocessing and text encoder (`avdc-finetune` refuses a model section that differs from its source's).
+#[test]
+fn the_human_finetune_preset_fits_a_bridge_run() {
+    let bridge = RunConfig::load(&preset("bridge"), &[]).unwrap();
+    let human = RunConfig::load(&preset("human-finetune"), &[]).unwrap();
+    assert_eq!(human.model, bridge.model);
+    assert_eq!(human.diffusion, bridge.diffusion);
+    assert_eq!(human.data.sampler, bridge.data.sampler);
+    assert_eq!(human.data.preprocess, bridge.data.preprocess);
+    assert_eq!(human.text, bridge.text);
 }

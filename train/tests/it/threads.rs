@@ -71,7 +71,8 @@ fn step(cfg: &RunConfig, b: usize, threads: usize) -> Outcome {
             &ad,
         );
         let mut rng = DiffusionRng::new(5);
-        let part = loss_and_grads(&model, &diffusion, x, xc, tokens, &mut rng, 1).expect("step");
+        let part =
+            loss_and_grads(&model, &diffusion, x, xc, tokens, &mut rng, 1, &[]).expect("step");
         let grads = named_grads(&model, &part.grads)
             .expect("grads")
             .into_iter()

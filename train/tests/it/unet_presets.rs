@@ -50,7 +50,6 @@ fn tiny_cpu_preset_is_exactly_the_issue_definition() {
     assert_eq!(c.attention_resolutions, vec![4]);
     assert_eq!(c.num_head_channels, 32);
     assert_eq!(c.task_token_channels, 512);
-    assert_eq!(c.text_len, 77);
     assert_eq!(c.conditioning, Conditioning::CatC);
     // Independent count (guided-diffusion layout summed by hand in Python): time MLP 20,736 +
     // Perceiver(512) 7,649,024 + task projection 65,664 + UNet body 3,381,985 = 11,117,409.
@@ -106,7 +105,6 @@ fn model_sections_round_trip_through_toml_and_state_each_fact_once() {
         num_res_blocks = 3
         attention_resolutions = [4, 8]
         num_head_channels = 32
-        text_len = 77
     "#;
     let parsed: UnetConfig = toml::from_str(minimal).expect("parse");
     assert_eq!(parsed, preset("bridge").model);
@@ -137,8 +135,8 @@ fn invalid_configs_name_the_field() {
     c.num_head_channels = 48;
     assert_eq!(field_of(c), "num_head_channels");
     let mut c = unet("tiny-cpu");
-    c.text_len = 513;
-    assert_eq!(field_of(c), "text_len");
+    c.perceiver.depth = 0;
+    assert_eq!(field_of(c), "perceiver");
     let mut c = unet("tiny-cpu");
     c.sample_per_seq = 1;
     assert_eq!(field_of(c), "sample_per_seq");

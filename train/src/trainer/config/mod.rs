@@ -462,6 +462,14 @@ pub enum RunConfigError {
         /// Why (names the file).
         reason: String,
     },
+    /// The command line's `--set` overrides made an otherwise good config unusable.
+    #[error("--set {sets}: {source}")]
+    Override {
+        /// The overrides, as given.
+        sets: String,
+        /// What is wrong (names the key).
+        source: Box<RunConfigError>,
+    },
     /// A config written by a newer avdc.
     #[error(
         "{path}: config version {found} is newer than this avdc's ({supported}); use the avdc that wrote it or a newer one"
@@ -505,6 +513,21 @@ impl RunConfig {
         Self::from_table(table, sets, 0, path)
     }
 
+    /// A preset or a run's saved config, for the tools that take either (`avdc-data eval-set`, `sample`,
+    /// `embed-text`): a `config.toml` beside a `checkpoints/` folder is a run's, read with
+    /// [`RunConfig::load_saved`] (so an old run's is upgraded), anything else with [`RunConfig::load`].
+    pub fn load_any(path: &Path, sets: &[String]) -> Result<RunConfig, RunConfigError> {
+        let in_run = path.file_name().is_some_and(|n| n == "config.toml")
+            && path
+                .parent()
+                .is_some_and(|d| d.join("checkpoints").is_dir());
+        if in_run {
+            Self::load_saved(path, sets)
+        } else {
+            Self::load(path, sets)
+        }
+    }
+
     /// [`RunConfig::load_saved`] of a saved config's text (a checkpoint's `config.toml` read from memory);
     /// `what` names it in errors.
     pub fn parse_saved(text: &str, what: &Path) -> Result<RunConfig, RunConfigError> {
@@ -519,10 +542,27 @@ impl RunConfig {
         what: &Path,
     ) -> Result<RunConfig, RunConfigError> {
         upgrade::to_current(&mut table, missing, what)?;
-        table::apply_overrides(&mut table, sets)?;
-        let c: RunConfig = table::from_table(table, &what.display().to_string())?;
-        c.validate()?;
-        Ok(c)
+        let what = what.display().to_string();
+        if sets.is_empty() {
+            let c: RunConfig = table::from_table(table, &what)?;
+            c.validate()?;
+            return Ok(c);
+        }
+        // The file on its own first, so that an error is blamed on what caused it: the file or the overrides.
+        let file: RunConfig = table::from_table(table.clone(), &what)?;
+        let file_ok = file.validate();
+        let blame = |e: RunConfigError| RunConfigError::Override {
+            sets: sets.join(" "),
+            source: Box::new(e),
+        };
+        table::apply_overrides(&mut table, sets).map_err(|e| blame(e.into()))?;
+        let c: RunConfig =
+            table::from_table(table, "the overridden config").map_err(|e| blame(e.into()))?;
+        match c.validate() {
+            Ok(()) => Ok(c),
+            Err(e) if file_ok.is_ok() => Err(blame(e)),
+            Err(e) => Err(e),
+        }
     }
 
     /// This config with the command line's `key=value` overrides applied (and checked). Code changes typed
@@ -531,10 +571,15 @@ impl RunConfig {
         if sets.is_empty() {
             return Ok(self.clone());
         }
+        let blame = |e: RunConfigError| RunConfigError::Override {
+            sets: sets.join(" "),
+            source: Box::new(e),
+        };
         let mut table = table::to_table(self)?;
-        table::apply_overrides(&mut table, sets)?;
-        let c: RunConfig = table::from_table(table, "--set")?;
-        c.validate()?;
+        table::apply_overrides(&mut table, sets).map_err(|e| blame(e.into()))?;
+        let c: RunConfig =
+            table::from_table(table, "the overridden config").map_err(|e| blame(e.into()))?;
+        c.validate().map_err(blame)?;
         Ok(c)
     }
 

@@ -5,7 +5,8 @@
 //! - **0 → 1**: `data.last_batch` did not exist; the loader gave each epoch's last batch only the clips left,
 //!   so version 0 reads as `last_batch = "short"` (new runs default to `carry`, full batches).
 //! - **1 → 2**: one key per fact.
-//!   - `model.task_token_channels` is gone: the token width is the text encoder's.
+//!   - `model.task_token_channels` is gone: the token width is the text encoder's; so is `model.text_len`,
+//!     which nothing read (the text length is the tokenizer's).
 //!   - `diffusion.sampling_timesteps` is gone: a missing `sample.steps` takes its value (default 100).
 //!   - `data.sampler.frames` is gone (it was `model.sample_per_seq`), and so is `data.preprocess.resize` (it
 //!     was `model.image_size`).
@@ -52,6 +53,7 @@ pub(super) fn to_current(
 fn one_to_two(table: &mut Table) {
     if let Some(model) = section(table, "model") {
         model.remove("task_token_channels");
+        model.remove("text_len");
     }
     let sampling = section(table, "diffusion")
         .and_then(|d| d.remove("sampling_timesteps"))

@@ -47,7 +47,6 @@ pub fn config(meta: &Value) -> UnetConfig {
         attention_resolutions: usizes(&c["attention_resolutions"]),
         num_head_channels: n(&c["num_head_channels"]),
         task_token_channels: n(&c["task_token_channels"]),
-        text_len: n(&meta["data"]["L"]),
         conditioning: Default::default(),
         perceiver: PerceiverConfig {
             depth: n(&p["depth"]),
