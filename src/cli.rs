@@ -62,6 +62,23 @@ pub struct SamplingFlags {
     pub device: DeviceFlag,
 }
 
+impl SamplingFlags {
+    /// The model at `checkpoint`, sampled as these flags say.
+    pub fn model(
+        &self,
+        checkpoint: std::path::PathBuf,
+    ) -> anyhow::Result<avdc_train::checkpoint::ModelSampling> {
+        Ok(avdc_train::checkpoint::ModelSampling {
+            checkpoint,
+            weights: self.weights,
+            sets: self.set.sets.clone(),
+            steps: self.steps,
+            guidance: self.guidance,
+            device: self.device.device()?,
+        })
+    }
+}
+
 /// The flags of every tool that trains.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunFlags {

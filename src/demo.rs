@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow};
 use avdc_datasets::Dataset;
-use avdc_train::checkpoint::WeightsChoice;
+use avdc_train::checkpoint::ModelSampling;
 use avdc_train::eval::{EvalOptions, EvalReport, evaluate};
 use avdc_train::report::{Plot, Series};
 use avdc_train::sample::{SampleOptions, sample};
@@ -88,16 +88,11 @@ fn eval_at(
     device: &burn::tensor::Device,
 ) -> anyhow::Result<EvalReport> {
     Ok(evaluate(&EvalOptions {
-        checkpoint: ck.to_path_buf(),
+        model: ModelSampling::new(ck.to_path_buf(), device.clone()),
         data: data.to_path_buf(),
         samples: n,
-        steps: None,
-        sets: Vec::new(),
-        guidance: None,
-        weights: WeightsChoice::Ema,
         seed: 7,
         batch: 8,
-        device: device.clone(),
         eval_set: None,
     })?)
 }
@@ -211,18 +206,13 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     let task = ds.meta(v)?.task.clone();
     let gif = a.out.join("sample.gif");
     let s = sample(&SampleOptions {
-        checkpoint: run.clone(),
+        model: ModelSampling::new(run.clone(), device.clone()),
         image: frame_png.clone(),
         text: task.clone(),
         out: gif.clone(),
         n: 1,
         truth: None,
-        steps: None,
-        sets: Vec::new(),
-        guidance: None,
-        weights: WeightsChoice::Ema,
         seed: 0,
-        device: device.clone(),
     })?;
     files.extend([frame_png, s.gif.clone(), s.png.clone(), s.record.clone()]);
 

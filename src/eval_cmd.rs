@@ -129,16 +129,11 @@ pub fn run_eval(args: impl IntoIterator<Item = OsString>) -> i32 {
             .clone()
             .unwrap_or_else(|| avdc_train::trainer::data::run_folder_of(&checkpoint).join("eval"));
         let opts = EvalOptions {
-            checkpoint,
+            model: a.sampling.model(checkpoint)?,
             data: a.data.clone(),
             samples: a.samples,
-            steps: a.sampling.steps,
-            sets: a.sampling.set.sets.clone(),
-            guidance: a.sampling.guidance,
-            weights: a.sampling.weights,
             seed: a.seed,
             batch: a.batch,
-            device: a.sampling.device.device()?,
             eval_set: a.eval_set.clone(),
         };
         if let Some(select) = &a.checkpoints {

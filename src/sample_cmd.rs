@@ -50,18 +50,13 @@ pub struct SampleArgs {
 pub fn run_sample(args: impl IntoIterator<Item = OsString>) -> i32 {
     exit::main("avdc-sample", args, |a: SampleArgs| {
         let f = sample(&SampleOptions {
-            checkpoint: a.run.clone(),
+            model: a.sampling.model(a.run.clone())?,
             image: a.image.clone(),
             text: a.text.clone(),
             out: a.out.clone(),
             n: a.n,
             truth: a.truth.clone(),
-            steps: a.sampling.steps,
-            sets: a.sampling.set.sets.clone(),
-            guidance: a.sampling.guidance,
-            weights: a.sampling.weights,
             seed: a.seed,
-            device: a.sampling.device.device()?,
         })?;
         println!(
             "wrote {}, {} and {} ({} draws of {} generated frames, seeds {}; text encoder: {})",

@@ -174,7 +174,7 @@ fn file_bytes_under(dir: &Path) -> Vec<(String, Vec<u8>)> {
 #[test]
 fn ablate_first_frame_writes_results_plots_and_resumes() {
     let tmp = tempfile::tempdir().unwrap();
-    let ablate = |out: &Path, extra: &[&str]| {
+    let ablate_args = |out: &Path, extra: &[&str]| {
         let mut a = args(&["first-frame", "--config"]);
         a.extend([
             p(&tiny_preset()),
@@ -195,8 +195,9 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
         ]));
         a.extend(small_with_data(&[]));
         a.extend(args(extra));
-        run("avdc-ablate", &a)
+        a
     };
+    let ablate = |out: &Path, extra: &[&str]| run("avdc-ablate", &ablate_args(out, extra));
     // An --arm-set for an arm the ablation does not have is a usage error, before anything is written.
     let typo = tmp.path().join("typo");
     let t = expect_code(
@@ -309,25 +310,10 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
         !jobs.join("lock").exists(),
         "one arm does not lock the ablation folder"
     );
-    let o = cmd("avdc-ablate", &{
-        let mut a = args(&["first-frame", "--config"]);
-        a.extend([p(&tiny_preset()), "--data".into(), p(&dataset())]);
-        a.extend(["--out".into(), p(&jobs)]);
-        a.extend(args(&[
-            "--steps",
-            "2",
-            "--eval-every",
-            "1",
-            "--eval-samples",
-            "2",
-        ]));
-        a.extend(args(&["--eval-steps", "2"]));
-        a.extend(small_with_data(&[]));
-        a
-    })
-    .env("SLURM_ARRAY_TASK_ID", "0")
-    .output()
-    .unwrap();
+    let o = cmd("avdc-ablate", &ablate_args(&jobs, &[]))
+        .env("SLURM_ARRAY_TASK_ID", "0")
+        .output()
+        .unwrap();
     expect_code(&o, 0, "SLURM_ARRAY_TASK_ID=0 (cat_c)");
     let t = expect_code(
         &run("avdc-ablate", &args(&["collect", &p(&jobs)])),
@@ -343,21 +329,10 @@ fn ablate_first_frame_writes_results_plots_and_resumes() {
     // An arm the ablation does not have, by name or by array index, is a usage error.
     let t = expect_code(&ablate(&jobs, &["--arm", "clip"]), 2, "--arm clip");
     assert!(t.contains("cat_c, cat_t"), "{t}");
-    let o = cmd(
-        "avdc-ablate",
-        &args(&[
-            "first-frame",
-            "--config",
-            &p(&tiny_preset()),
-            "--data",
-            &p(&dataset()),
-            "--out",
-            &p(&jobs),
-        ]),
-    )
-    .env("SLURM_ARRAY_TASK_ID", "2")
-    .output()
-    .unwrap();
+    let o = cmd("avdc-ablate", &ablate_args(&jobs, &[]))
+        .env("SLURM_ARRAY_TASK_ID", "2")
+        .output()
+        .unwrap();
     let t = expect_code(&o, 2, "SLURM_ARRAY_TASK_ID=2");
     assert!(t.contains("SLURM_ARRAY_TASK_ID"), "{t}");
     let t = expect_code(

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use burn::tensor::Device;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::WeightsChoice;
+use crate::checkpoint::ModelSampling;
 use crate::eval::{EvalOptions, evaluate};
 use crate::model::Conditioning;
 use crate::report::{Plot, Series};
@@ -324,16 +324,14 @@ fn ablate_locked(opts: &AblateOptions) -> Result<AblateSummary, TrainError> {
                 && !points.iter().any(|p| p.step == step)
             {
                 let r = evaluate(&EvalOptions {
-                    checkpoint: run.clone(),
+                    model: ModelSampling {
+                        steps: opts.eval_steps,
+                        ..ModelSampling::new(run.clone(), opts.device.clone())
+                    },
                     data: opts.data.clone(),
                     samples: opts.eval_samples,
-                    steps: opts.eval_steps,
-                    sets: Vec::new(),
-                    guidance: None,
-                    weights: WeightsChoice::Ema,
                     seed: 1234,
                     batch: 8,
-                    device: opts.device.clone(),
                     eval_set: None,
                 })?;
                 if !r.mse_mean.is_finite() {

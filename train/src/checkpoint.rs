@@ -40,6 +40,42 @@ impl WeightsChoice {
     }
 }
 
+/// Which trained model to sample, and how: what an evaluation and `avdc-sample` share.
+#[derive(Debug, Clone)]
+pub struct ModelSampling {
+    /// A run folder (its newest valid checkpoint) or a checkpoint folder.
+    pub checkpoint: PathBuf,
+    /// EMA or online weights.
+    pub weights: WeightsChoice,
+    /// The command line's overrides of the run's saved config (what a resume may change: paths, `sample.*`).
+    pub sets: Vec<String>,
+    /// Sampling steps (default: the run's `sample.steps`; `ddpm` is the run's own `diffusion.timesteps`).
+    pub steps: Option<crate::trainer::config::SamplingSteps>,
+    /// Guidance weight (default: the run's `sample.guidance`).
+    pub guidance: Option<f64>,
+    /// The device.
+    pub device: Device,
+}
+
+impl ModelSampling {
+    /// The EMA weights of `checkpoint` with the run's own sampling settings, on `device`.
+    pub fn new(checkpoint: PathBuf, device: Device) -> ModelSampling {
+        ModelSampling {
+            checkpoint,
+            weights: WeightsChoice::Ema,
+            sets: Vec::new(),
+            steps: None,
+            guidance: None,
+            device,
+        }
+    }
+
+    /// Opens the model ([`open_checkpoint`]).
+    pub fn open(&self) -> Result<LoadedModel, TrainError> {
+        open_checkpoint(&self.checkpoint, self.weights, &self.sets, &self.device)
+    }
+}
+
 /// A model loaded from a checkpoint, with the config it was trained with.
 #[derive(Debug)]
 pub struct LoadedModel {

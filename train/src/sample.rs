@@ -12,22 +12,20 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 
 use avdc_datasets::transform::{RgbView, preprocess_image};
-use burn::tensor::Device;
 
-use crate::checkpoint::{WeightsChoice, open_checkpoint};
+use crate::checkpoint::{ModelSampling, WeightsChoice};
 use crate::diffusion::GaussianDiffusion;
 use crate::generate::generate;
 use crate::report::{Video, write_gif, write_strip};
 use crate::trainer::TrainError;
-use crate::trainer::config::SamplingSteps;
 use crate::trainer::milestone::with_cond;
 use crate::trainer::text::build_embedder;
 
 /// What to generate.
 #[derive(Debug, Clone)]
 pub struct SampleOptions {
-    /// Run folder or checkpoint folder.
-    pub checkpoint: PathBuf,
+    /// The model and how it samples.
+    pub model: ModelSampling,
     /// First frame (any size; preprocessed like training frames).
     pub image: PathBuf,
     /// Task text.
@@ -39,18 +37,8 @@ pub struct SampleOptions {
     /// The ground-truth clip: a folder of its frames (PNG/JPEG, in name order), `T` of them (the first is the
     /// conditioning frame) or `T − 1` (the frames after `image`); drawn as the top row.
     pub truth: Option<PathBuf>,
-    /// Sampling steps (default: the run's `sample.steps`; `ddpm` is the run's own `diffusion.timesteps`).
-    pub steps: Option<SamplingSteps>,
-    /// The command line's overrides of the run's saved config (what a resume may change: paths, `sample.*`).
-    pub sets: Vec<String>,
-    /// Guidance weight (default: the run's `sample.guidance`).
-    pub guidance: Option<f64>,
-    /// EMA or online weights.
-    pub weights: WeightsChoice,
     /// Noise seed.
     pub seed: u64,
-    /// The device.
-    pub device: Device,
 }
 
 /// The files written.
@@ -189,11 +177,11 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
             reason: "0 draws: the valid range is 1 or more".into(),
         });
     }
-    crate::eval::check_guidance(opts.guidance)?;
-    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.sets, &opts.device)?;
+    crate::eval::check_guidance(opts.model.guidance)?;
+    let loaded = opts.model.open()?;
     crate::eval::warn_skipped(&loaded.skipped);
     let cfg = &loaded.config;
-    let steps = crate::eval::sampling_steps("--steps", opts.steps, cfg)?;
+    let steps = crate::eval::sampling_steps("--steps", opts.model.steps, cfg)?;
     let img = image::open(&opts.image)
         .map_err(|e| TrainError::Io {
             path: opts.image.clone(),
@@ -232,9 +220,9 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         kinds.push("truth".to_string());
     }
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
-    let (mut embedder, _) = build_embedder(&cfg.text, &cfg.data.path, &opts.device)?;
+    let (mut embedder, _) = build_embedder(&cfg.text, &cfg.data.path, &opts.model.device)?;
 
-    let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
+    let guidance = opts.model.guidance.unwrap_or(cfg.sample.guidance);
     let seeds: Vec<u64> = (0..opts.n as u64)
         .map(|i| opts.seed.wrapping_add(i))
         .collect();
@@ -250,7 +238,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
             steps,
             guidance,
             seed,
-            &opts.device,
+            &opts.model.device,
         )?;
         rows.push(with_cond(&cond, &pred, frames, oh, ow));
         kinds.push("sample".to_string());
@@ -269,7 +257,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         tool: format!("avdc {}", env!("CARGO_PKG_VERSION")),
         checkpoint: loaded.checkpoint.clone(),
         step: loaded.state.step,
-        weights: opts.weights,
+        weights: opts.model.weights,
         image: opts.image.clone(),
         text: opts.text.clone(),
         sampler: if steps >= diffusion.timesteps() {

@@ -22,10 +22,9 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use avdc_datasets::Dataset;
-use burn::tensor::Device;
 use serde::Serialize;
 
-use crate::checkpoint::{LoadedModel, WeightsChoice, open_checkpoint};
+use crate::checkpoint::{LoadedModel, ModelSampling, WeightsChoice};
 use crate::diffusion::GaussianDiffusion;
 use crate::generate::generate;
 use crate::trainer::TrainError;
@@ -42,26 +41,16 @@ pub const REPORT_FORMAT: &str = "avdc-eval-report/1";
 /// How to evaluate.
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
-    /// A run folder or a checkpoint folder.
-    pub checkpoint: PathBuf,
+    /// The model and how it samples.
+    pub model: ModelSampling,
     /// The dataset to evaluate on.
     pub data: PathBuf,
     /// Number of clips to draw when no `eval_set` is given.
     pub samples: usize,
-    /// Sampling steps (default: the run's `sample.steps`; `ddpm` is the run's own `diffusion.timesteps`).
-    pub steps: Option<SamplingSteps>,
-    /// The command line's overrides of the run's saved config (what a resume may change: paths, `sample.*`).
-    pub sets: Vec<String>,
-    /// Guidance weight (default: the run's `sample.guidance`).
-    pub guidance: Option<f64>,
-    /// EMA or online weights.
-    pub weights: WeightsChoice,
     /// Seed of the noise, and of the clip draws when no `eval_set` is given.
     pub seed: u64,
     /// Videos generated per batch.
     pub batch: usize,
-    /// The device.
-    pub device: Device,
     /// A frozen eval set file ([`set`]); `None` draws one.
     pub eval_set: Option<PathBuf>,
 }
@@ -223,15 +212,15 @@ pub fn check_options(opts: &EvalOptions) -> Result<(), TrainError> {
             reason: "0 videos per batch: the valid range is 1 or more".into(),
         });
     }
-    check_guidance(opts.guidance)
+    check_guidance(opts.model.guidance)
 }
 
 /// Opens the checkpoint to evaluate and checks the options against its config.
 pub fn open_for_eval(opts: &EvalOptions) -> Result<LoadedModel, TrainError> {
     check_options(opts)?;
-    let loaded = open_checkpoint(&opts.checkpoint, opts.weights, &opts.sets, &opts.device)?;
+    let loaded = opts.model.open()?;
     warn_skipped(&loaded.skipped);
-    sampling_steps("--steps", opts.steps, &loaded.config)?;
+    sampling_steps("--steps", opts.model.steps, &loaded.config)?;
     Ok(loaded)
 }
 
@@ -279,10 +268,10 @@ pub fn evaluate_loaded(
         .clone()
         .unwrap_or_else(|| PathBuf::from(set::FILE));
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
-    let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.device)?;
+    let (mut embedder, _) = build_embedder(&cfg.text, &opts.data, &opts.model.device)?;
 
-    let guidance = opts.guidance.unwrap_or(cfg.sample.guidance);
-    let steps = sampling_steps("--steps", opts.steps, cfg)?;
+    let guidance = opts.model.guidance.unwrap_or(cfg.sample.guidance);
+    let steps = sampling_steps("--steps", opts.model.steps, cfg)?;
     let frames = cfg.model.sample_per_seq - 1;
     let n = set.clips.len();
     let progress = Progress::new("eval", 0, n as u64, 1);
@@ -300,7 +289,7 @@ pub fn evaluate_loaded(
             steps,
             guidance,
             opts.seed.wrapping_add(i as u64),
-            &opts.device,
+            &opts.model.device,
         )?;
         let [bn, c, h, w] = b.x_shape;
         let per = c * h * w;
@@ -326,7 +315,7 @@ pub fn evaluate_loaded(
         run,
         checkpoint: loaded.checkpoint,
         step: loaded.state.step,
-        weights: opts.weights,
+        weights: opts.model.weights,
         sampler: SamplerInfo {
             kind: if steps >= diffusion.timesteps() {
                 "ddpm"
@@ -353,7 +342,7 @@ pub fn evaluate_loaded(
             dataset_videos_digest: set.dataset.videos_digest.clone(),
         },
         text_encoder: loaded.state.text_encoder,
-        device: format!("{:?}", opts.device),
+        device: format!("{:?}", opts.model.device),
         metrics: metrics::definitions(),
         n: scores.overall.n,
         mse_mean: scores.overall.mse_last.mean,

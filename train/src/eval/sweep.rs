@@ -274,7 +274,7 @@ fn checkpoint_fault(e: &TrainError, checkpoint: &Path) -> bool {
 
 /// Runs (or continues) the sweep.
 pub fn sweep(opts: &SweepOptions) -> Result<SweepSummary, TrainError> {
-    let run = &opts.eval.checkpoint;
+    let run = &opts.eval.model.checkpoint;
     if !run.join("checkpoints").is_dir() {
         return Err(TrainError::BadState {
             path: run.clone(),
@@ -333,16 +333,16 @@ pub fn sweep(opts: &SweepOptions) -> Result<SweepSummary, TrainError> {
     // One set for every step: resolved (given, already in the folder, or drawn now with the first selected
     // checkpoint's config) before anything is evaluated, so the settings check covers it.
     let mut eval = opts.eval.clone();
-    eval.checkpoint = selected[0].1.clone();
+    eval.model.checkpoint = selected[0].1.clone();
     let (set_file, _) = super::report::resolve_set(&eval, &opts.out, None)?;
     eval.eval_set = Some(set_file.clone());
     check_settings(
         &opts.out,
         &SweepSettings {
             eval_set: EvalSet::read(&set_file)?.digest(),
-            weights: eval.weights,
-            sampling_steps: eval.steps,
-            guidance: eval.guidance,
+            weights: eval.model.weights,
+            sampling_steps: eval.model.steps,
+            guidance: eval.model.guidance,
             seed: eval.seed,
             batch: eval.batch,
         },
@@ -352,7 +352,7 @@ pub fn sweep(opts: &SweepOptions) -> Result<SweepSummary, TrainError> {
             summary.skipped.push(step);
             continue;
         }
-        eval.checkpoint = path.clone();
+        eval.model.checkpoint = path.clone();
         match evaluate_into(&eval, &opts.out) {
             Ok((report, _)) => {
                 rows.insert(step, csv_rows(&report));
