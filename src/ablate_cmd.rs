@@ -8,7 +8,7 @@ use std::path::PathBuf;
 
 use avdc_train::ablate::{self, AblateOptions, Ablation, Arm};
 use avdc_train::trainer::RunConfig;
-use avdc_train::trainer::config::SamplingSteps;
+use avdc_train::trainer::config::{Override, SamplingSteps};
 
 use crate::cli::{HELP, RunFlags, command_line};
 use crate::exit;
@@ -73,7 +73,7 @@ pub struct ArmsArgs {
     pub eval_steps: Option<SamplingSteps>,
     /// Override for one arm, repeatable: `ARM:KEY=VALUE` (e.g. `t5:text.weights=weights/t5-base/model.safetensors`).
     #[arg(long = "arm-set", value_name = "ARM:KEY=VALUE")]
-    pub arm_sets: Vec<String>,
+    pub arm_sets: Vec<ArmOverride>,
     /// Overrides for both arms, limits, device.
     #[command(flatten)]
     pub flags: RunFlags,
@@ -106,33 +106,50 @@ fn selected(ablation: Ablation, a: &ArmsArgs) -> anyhow::Result<Vec<&'static str
     Ok(vec![names[pick]])
 }
 
+/// One `--arm-set ARM:KEY=VALUE`.
+#[derive(Debug, Clone)]
+pub struct ArmOverride {
+    /// The arm it applies to.
+    pub arm: String,
+    /// The override.
+    pub set: Override,
+}
+
+impl std::str::FromStr for ArmOverride {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<ArmOverride, String> {
+        let (arm, set) = s
+            .split_once(':')
+            .ok_or_else(|| format!("{s:?} must be ARM:KEY=VALUE"))?;
+        Ok(ArmOverride {
+            arm: arm.to_string(),
+            set: set.parse()?,
+        })
+    }
+}
+
 /// The arms to run: the preset with `--set`, each arm's setting, then its `--arm-set`s.
 fn arms(ablation: Ablation, a: &ArmsArgs) -> anyhow::Result<Vec<Arm>> {
     let names = ablation.arms();
-    let mut arm_sets: Vec<(&str, String)> = Vec::new();
-    for s in &a.arm_sets {
-        match s.split_once(':') {
-            Some((arm, set)) if names.contains(&arm) => arm_sets.push((arm, set.to_string())),
-            Some(_) => {
-                return Err(exit::Usage(format!(
-                    "--arm-set {s:?} names no arm of this ablation (its arms: {})",
-                    names.join(", ")
-                ))
-                .into());
-            }
-            None => {
-                return Err(exit::Usage(format!("--arm-set {s:?} must be ARM:KEY=VALUE")).into());
-            }
-        }
+    if let Some(o) = a.arm_sets.iter().find(|o| !names.contains(&o.arm.as_str())) {
+        return Err(exit::Usage(format!(
+            "--arm-set {}:{} names no arm of this ablation (its arms: {})",
+            o.arm,
+            o.set,
+            names.join(", ")
+        ))
+        .into());
     }
     let preset = RunConfig::load(&a.config, &a.flags.set.sets)?;
     selected(ablation, a)?
         .iter()
         .map(|name| {
-            let own: Vec<String> = arm_sets
+            let own: Vec<Override> = a
+                .arm_sets
                 .iter()
-                .filter(|(arm, _)| arm == name)
-                .map(|(_, set)| set.clone())
+                .filter(|o| o.arm == *name)
+                .map(|o| o.set.clone())
                 .collect();
             let config = ablation.arm_config(name, &preset)?.with_overrides(&own)?;
             Ok(Arm {

@@ -37,7 +37,7 @@ pub struct SetFlags {
     /// only what a resume may change: how long and how often, where the data and the text encoder's files
     /// are, `sample.*`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    pub sets: Vec<avdc_train::trainer::config::Override>,
 }
 
 /// How a trained model is sampled: the flags `avdc-eval` and `avdc-sample` share.

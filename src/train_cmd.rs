@@ -246,7 +246,7 @@ fn run_bench(b: &BenchArgs) -> anyhow::Result<i32> {
     let mut args: Vec<OsString> = vec!["bench".into(), "--single".into()];
     args.extend(["--config".into(), b.config.clone().into_os_string()]);
     for s in &b.set.sets {
-        args.extend(["--set".into(), s.into()]);
+        args.extend(["--set".into(), s.to_string().into()]);
     }
     for (flag, v) in [
         ("--batch", opts.batch),

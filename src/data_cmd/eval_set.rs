@@ -34,7 +34,7 @@ pub struct EvalSetArgs {
     pub config: PathBuf,
     /// Config override, repeatable (`--set data.holdout_every=10`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    pub sets: Vec<avdc_train::trainer::config::Override>,
     /// Clips in the set (they cycle over the videos, each pass with new draws, when N exceeds them).
     #[arg(long)]
     pub count: usize,

@@ -252,6 +252,10 @@ fn resume_rules_nan_and_finetune() {
         text(&o)
     );
     assert_eq!(latest_step(&e), 1);
+    // A --set that is not KEY=VALUE is refused when the command line is parsed.
+    let o = run("avdc-train", &resume_args(&e, &["--set", "novalue"]));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("KEY=VALUE"), "{}", text(&o));
     // A mistyped key is blamed on the --set that brought it, not on the run's config file.
     let o = run("avdc-train", &resume_args(&e, &["--set", "model.bogus=1"]));
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));

@@ -48,7 +48,7 @@ pub struct ModelSampling {
     /// EMA or online weights.
     pub weights: WeightsChoice,
     /// The command line's overrides of the run's saved config (what a resume may change: paths, `sample.*`).
-    pub sets: Vec<String>,
+    pub sets: Vec<crate::trainer::config::Override>,
     /// Sampling steps (default: the run's `sample.steps`; `ddpm` is the run's own `diffusion.timesteps`).
     pub steps: Option<crate::trainer::config::SamplingSteps>,
     /// Guidance weight (default: the run's `sample.guidance`).
@@ -99,7 +99,7 @@ pub struct LoadedModel {
 pub fn open_checkpoint(
     path: &Path,
     weights: WeightsChoice,
-    sets: &[String],
+    sets: &[crate::trainer::config::Override],
     device: &Device,
 ) -> Result<LoadedModel, TrainError> {
     let ck = if path.join("state.json").is_file() {

@@ -42,7 +42,7 @@ pub struct TrainOptions {
     pub resume: bool,
     /// The command line's `--set` overrides of the saved config, on a resume (only [`super::RESUMABLE_KEYS`]
     /// may change).
-    pub resume_sets: Vec<String>,
+    pub resume_sets: Vec<super::config::Override>,
     /// `data.path` of this invocation, new run or resume alike (fine-tuning and ablation arms set it).
     pub data: Option<PathBuf>,
     /// `train.steps` of this invocation, likewise.

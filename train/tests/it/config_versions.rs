@@ -9,6 +9,7 @@ use std::sync::Arc;
 use avdc_datasets::Dataset;
 use avdc_datasets::loader::{Cursor, LastBatch};
 use avdc_datasets::sampler::SamplerKind;
+use avdc_train::trainer::config::Override;
 use avdc_train::trainer::config::{SamplingSteps, TextConfig, table};
 use avdc_train::trainer::{RunConfig, RunConfigError, data};
 
@@ -18,6 +19,11 @@ fn fixture(rel: &str) -> PathBuf {
         .join(rel);
     assert!(p.exists(), "fixture missing: {}", p.display());
     p
+}
+
+/// Parsed `--set` overrides.
+fn sets(texts: &[&str]) -> Vec<Override> {
+    table::overrides(texts).expect("overrides")
 }
 
 fn preset(name: &str) -> PathBuf {
@@ -93,11 +99,11 @@ fn a_saved_config_without_version_is_version_0_upgraded_to_todays_keys() {
     let run = fixture("run");
     let base = RunConfig::load_saved(&fixture(RUN_CONFIG), &[]).unwrap();
     let carry =
-        RunConfig::load_saved(&fixture(RUN_CONFIG), &["data.last_batch=carry".into()]).unwrap();
+        RunConfig::load_saved(&fixture(RUN_CONFIG), &sets(&["data.last_batch=carry"])).unwrap();
     assert_eq!(carry.data.last_batch, LastBatch::Carry);
     let e = base.check_resume(&carry, &run).unwrap_err().to_string();
     assert!(e.contains("data.last_batch"), "{e}");
-    let longer = RunConfig::load_saved(&fixture(RUN_CONFIG), &["train.steps=16".into()]).unwrap();
+    let longer = RunConfig::load_saved(&fixture(RUN_CONFIG), &sets(&["train.steps=16"])).unwrap();
     base.check_resume(&longer, &run).unwrap();
 }
 
@@ -135,12 +141,12 @@ fn presets_without_version_are_the_current_version_with_full_batches() {
             LastBatch::Carry
         );
     }
-    let short = RunConfig::load(&preset("tiny-cpu"), &["data.last_batch=short".into()]).unwrap();
+    let short = RunConfig::load(&preset("tiny-cpu"), &sets(&["data.last_batch=short"])).unwrap();
     assert_eq!(
         data::loader_config(&short).unwrap().last_batch,
         LastBatch::Short
     );
-    let e = RunConfig::load(&preset("tiny-cpu"), &["data.last_batch=partial".into()])
+    let e = RunConfig::load(&preset("tiny-cpu"), &sets(&["data.last_batch=partial"]))
         .unwrap_err()
         .to_string();
     assert!(e.contains("partial"), "{e}");
@@ -182,10 +188,10 @@ fn a_newer_version_is_refused_naming_the_file_and_both_versions() {
             "{msg}"
         );
     }
-    let e = RunConfig::load_saved(&future, &["version=2".into()]).unwrap_err();
+    let e = RunConfig::load_saved(&future, &sets(&["version=2"])).unwrap_err();
     assert!(matches!(e, RunConfigError::FutureVersion { .. }), "{e}");
     // `--set version=...` cannot make a config claim another version.
-    let e = RunConfig::load(&preset("tiny-cpu"), &["version=0".into()]).unwrap_err();
+    let e = RunConfig::load(&preset("tiny-cpu"), &sets(&["version=0"])).unwrap_err();
     assert!(e.to_string().contains("version"), "{e}");
 }
 

@@ -4,6 +4,12 @@ use std::path::PathBuf;
 
 use avdc_train::trainer::RunConfig;
 use avdc_train::trainer::config::SamplingSteps;
+use avdc_train::trainer::config::{Override, table};
+
+/// Parsed `--set` overrides.
+fn sets(texts: &[&str]) -> Vec<Override> {
+    table::overrides(texts).expect("overrides")
+}
 
 fn preset(name: &str) -> PathBuf {
     avdc_testdata::repo_root()
@@ -57,10 +63,10 @@ fn every_preset_loads_and_is_consistent() {
 fn one_key_changes_the_clip_length_and_keys_stated_twice_are_refused() {
     let p = preset("tiny-cpu");
     // Clips of 4 frames: one key, and the sampler follows.
-    let c = RunConfig::load(&p, &["model.sample_per_seq=4".into()]).unwrap();
+    let c = RunConfig::load(&p, &sets(&["model.sample_per_seq=4"])).unwrap();
     assert_eq!(c.sampler().unwrap().frames(), 4);
     // Another frame size: one key, and the final resize follows.
-    let c = RunConfig::load(&p, &["model.image_size=[64, 64]".into()]).unwrap();
+    let c = RunConfig::load(&p, &sets(&["model.image_size=[64, 64]"])).unwrap();
     assert_eq!(c.preprocess().resize.unwrap().width, 64);
     for (set, key) in [
         ("data.sampler.frames=7", "frames"),
@@ -70,10 +76,10 @@ fn one_key_changes_the_clip_length_and_keys_stated_twice_are_refused() {
         ("train.lr=0.5", "lr"),
         ("train.stepz=3", "stepz"),
     ] {
-        let e = RunConfig::load(&p, &[set.into()]).unwrap_err().to_string();
+        let e = RunConfig::load(&p, &sets(&[set])).unwrap_err().to_string();
         assert!(e.contains(key), "{set}: {e}");
     }
-    let e = RunConfig::load(&p, &["model.sample_per_seq=1".into()])
+    let e = RunConfig::load(&p, &sets(&["model.sample_per_seq=1"]))
         .unwrap_err()
         .to_string();
     assert!(e.contains("sample_per_seq"), "{e}");
@@ -84,18 +90,18 @@ fn one_key_changes_the_clip_length_and_keys_stated_twice_are_refused() {
 fn text_kinds_take_only_their_own_keys() {
     let p = preset("tiny-cpu");
     // The random encoder has no weights file.
-    let e = RunConfig::load(&p, &["text.weights=w.safetensors".into()])
+    let e = RunConfig::load(&p, &sets(&["text.weights=w.safetensors"]))
         .unwrap_err()
         .to_string();
     assert!(e.contains("weights"), "{e}");
     // A pretrained one needs its files, and has no `width`.
-    let e = RunConfig::load(&p, &["text.kind=clip".into()])
+    let e = RunConfig::load(&p, &sets(&["text.kind=clip"]))
         .unwrap_err()
         .to_string();
     assert!(e.contains("width") || e.contains("weights"), "{e}");
     let clip = RunConfig::load(&preset("metaworld"), &[]).unwrap();
     assert_eq!(clip.text.kind(), "clip");
-    let e = RunConfig::load(&preset("metaworld"), &["text.width=512".into()])
+    let e = RunConfig::load(&preset("metaworld"), &sets(&["text.width=512"]))
         .unwrap_err()
         .to_string();
     assert!(e.contains("width"), "{e}");
@@ -103,7 +109,7 @@ fn text_kinds_take_only_their_own_keys() {
     let config = avdc_testdata::golden("clip-tiny/config.json");
     let tiny_clip = RunConfig::load(
         &preset("metaworld"),
-        &[format!("text.config={}", config.display())],
+        &sets(&[&format!("text.config={}", config.display())]),
     )
     .unwrap();
     let hidden = avdc_text::ClipTextConfig::from_json_file(&config)
@@ -124,14 +130,11 @@ fn sampling_steps_are_one_key_and_ddpm_means_the_diffusions_timesteps() {
         (c.sample.steps, c.sample_steps()),
         (SamplingSteps::Steps(10), 10)
     );
-    let c = RunConfig::load(&p, &["sample.steps=3".into()]).unwrap();
+    let c = RunConfig::load(&p, &sets(&["sample.steps=3"])).unwrap();
     assert_eq!(c.sample_steps(), 3);
     let c = RunConfig::load(
         &p,
-        &[
-            "sample.steps=ddpm".into(),
-            "diffusion.timesteps=1000".into(),
-        ],
+        &sets(&["sample.steps=ddpm", "diffusion.timesteps=1000"]),
     )
     .unwrap();
     assert_eq!(
@@ -146,7 +149,7 @@ fn sampling_steps_are_one_key_and_ddpm_means_the_diffusions_timesteps() {
         assert_eq!(c.sample_steps(), 100, "{name}");
     }
     for bad in ["sample.steps=0", "sample.steps=101", "sample.steps=ddim"] {
-        let e = RunConfig::load(&p, &[bad.into()]).unwrap_err().to_string();
+        let e = RunConfig::load(&p, &sets(&[bad])).unwrap_err().to_string();
         assert!(e.contains("steps"), "{bad}: {e}");
     }
     // The command line's spellings.
@@ -165,12 +168,12 @@ fn resume_allows_schedule_keys_and_refuses_shape_keys() {
     let saved = RunConfig::load(&p, &[]).unwrap();
     let run = PathBuf::from("runs/x");
     let longer = saved
-        .with_overrides(&[
-            "train.steps=5000".into(),
-            "data.path=/elsewhere".into(),
-            "text.tokenizer=/elsewhere/tokenizer.json".into(),
-            "sample.steps=20".into(),
-        ])
+        .with_overrides(&sets(&[
+            "train.steps=5000",
+            "data.path=/elsewhere",
+            "text.tokenizer=/elsewhere/tokenizer.json",
+            "sample.steps=20",
+        ]))
         .unwrap();
     saved.check_resume(&longer, &run).unwrap();
     for (set, key) in [
@@ -179,7 +182,7 @@ fn resume_allows_schedule_keys_and_refuses_shape_keys() {
         ("train.seed=9", "train.seed"),
         ("model.conditioning=\"cat_t\"", "model.conditioning"),
     ] {
-        let changed = saved.with_overrides(&[set.to_string()]).unwrap();
+        let changed = saved.with_overrides(&sets(&[set])).unwrap();
         let e = saved.check_resume(&changed, &run).unwrap_err().to_string();
         assert!(e.contains(key), "{set}: {e}");
     }

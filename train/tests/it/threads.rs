@@ -32,14 +32,13 @@ struct Outcome {
 }
 
 fn config() -> RunConfig {
-    let sets: Vec<String> = [
+    let sets = avdc_train::trainer::config::table::overrides(&[
         "model.model_channels=32",
         "model.channel_mult=[1,2]",
         "model.attention_resolutions=[2]",
         "text.width=32",
-    ]
-    .map(String::from)
-    .to_vec();
+    ])
+    .expect("overrides");
     RunConfig::load(
         &avdc_testdata::repo_root().join("configs/tiny-cpu.toml"),
         &sets,

@@ -36,7 +36,7 @@ use crate::diffusion::DiffusionConfig;
 use crate::ema::EmaConfig;
 use crate::model::UnetConfig;
 use crate::optim::AdamConfig;
-pub use table::ConfigError;
+pub use table::{ConfigError, Override};
 
 /// Settings that may differ between a run's saved config and a `--resume` (dotted prefixes).
 pub const RESUMABLE_KEYS: &[&str] = &[
@@ -494,13 +494,21 @@ pub enum RunConfigError {
     },
 }
 
+/// The overrides as the user typed them, for messages.
+fn join(sets: &[Override]) -> String {
+    sets.iter()
+        .map(Override::to_string)
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 impl RunConfig {
     /// The config version this code writes (module docs).
     pub const VERSION: u32 = 2;
 
     /// Loads a preset file (`configs/*.toml`, a user's `--config`) with the command line's overrides and checks
     /// it. Without `version` it is a file for this code: today's defaults apply.
-    pub fn load(path: &Path, sets: &[String]) -> Result<RunConfig, RunConfigError> {
+    pub fn load(path: &Path, sets: &[Override]) -> Result<RunConfig, RunConfigError> {
         let table = table::read_table(path)?;
         Self::from_table(table, sets, Self::VERSION, path)
     }
@@ -508,7 +516,7 @@ impl RunConfig {
     /// Loads a saved config (a run folder's or a checkpoint's `config.toml`) with the command line's overrides
     /// and checks it. Without `version` it was written before versions existed (version 0); an old one is
     /// upgraded ([`upgrade`]) before the overrides apply, so they use today's keys.
-    pub fn load_saved(path: &Path, sets: &[String]) -> Result<RunConfig, RunConfigError> {
+    pub fn load_saved(path: &Path, sets: &[Override]) -> Result<RunConfig, RunConfigError> {
         let table = table::read_table(path)?;
         Self::from_table(table, sets, 0, path)
     }
@@ -516,7 +524,7 @@ impl RunConfig {
     /// A preset or a run's saved config, for the tools that take either (`avdc-data eval-set`, `sample`,
     /// `embed-text`): a `config.toml` beside a `checkpoints/` folder is a run's, read with
     /// [`RunConfig::load_saved`] (so an old run's is upgraded), anything else with [`RunConfig::load`].
-    pub fn load_any(path: &Path, sets: &[String]) -> Result<RunConfig, RunConfigError> {
+    pub fn load_any(path: &Path, sets: &[Override]) -> Result<RunConfig, RunConfigError> {
         let in_run = path.file_name().is_some_and(|n| n == "config.toml")
             && path
                 .parent()
@@ -537,7 +545,7 @@ impl RunConfig {
 
     fn from_table(
         mut table: toml::Table,
-        sets: &[String],
+        sets: &[Override],
         missing: u32,
         what: &Path,
     ) -> Result<RunConfig, RunConfigError> {
@@ -552,7 +560,7 @@ impl RunConfig {
         let file: RunConfig = table::from_table(table.clone(), &what)?;
         let file_ok = file.validate();
         let blame = |e: RunConfigError| RunConfigError::Override {
-            sets: sets.join(" "),
+            sets: join(sets),
             source: Box::new(e),
         };
         table::apply_overrides(&mut table, sets).map_err(|e| blame(e.into()))?;
@@ -567,12 +575,12 @@ impl RunConfig {
 
     /// This config with the command line's `key=value` overrides applied (and checked). Code changes typed
     /// fields instead; this is for the `--set` of a tool whose base config is not a file (`avdc-finetune`).
-    pub fn with_overrides(&self, sets: &[String]) -> Result<RunConfig, RunConfigError> {
+    pub fn with_overrides(&self, sets: &[Override]) -> Result<RunConfig, RunConfigError> {
         if sets.is_empty() {
             return Ok(self.clone());
         }
         let blame = |e: RunConfigError| RunConfigError::Override {
-            sets: sets.join(" "),
+            sets: join(sets),
             source: Box::new(e),
         };
         let mut table = table::to_table(self)?;

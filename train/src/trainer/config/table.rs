@@ -40,51 +40,89 @@ pub enum ConfigError {
     },
 }
 
-/// Parses one `--set` value: a TOML literal (`100`, `1e-4`, `true`, `[1, 2]`, `"text"`), or, when it does not
-/// parse as one, the raw text as a string (`--set data.path=out/mw`).
-pub fn parse_value(raw: &str) -> toml::Value {
-    let doc = format!("v = {raw}");
-    match doc.parse::<toml::Table>() {
-        Ok(mut t) => t
-            .remove("v")
-            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
-        Err(_) => toml::Value::String(raw.to_string()),
+/// One `--set key.path=value` of the command line, parsed when the command line is: the key's path and the
+/// value, a TOML literal (`100`, `1e-4`, `true`, `[1, 2]`, `"text"`) or, when the text does not parse as one,
+/// the raw text as a string (`--set data.path=out/mw`). Code that changes a config changes its typed fields;
+/// overrides only carry what the user typed to where the config is resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Override {
+    path: Vec<String>,
+    value: toml::Value,
+    text: String,
+}
+
+impl std::str::FromStr for Override {
+    type Err = String;
+
+    fn from_str(arg: &str) -> Result<Override, String> {
+        let (key, raw) = arg
+            .split_once('=')
+            .ok_or_else(|| format!("{arg:?}: expected KEY=VALUE (e.g. train.steps=1000)"))?;
+        let key = key.trim();
+        if key.is_empty() || key.split('.').any(str::is_empty) {
+            return Err(format!("{arg:?}: an empty key"));
+        }
+        let raw = raw.trim();
+        let value = match format!("v = {raw}").parse::<toml::Table>() {
+            Ok(mut t) => t
+                .remove("v")
+                .unwrap_or_else(|| toml::Value::String(raw.to_string())),
+            Err(_) => toml::Value::String(raw.to_string()),
+        };
+        Ok(Override {
+            path: key.split('.').map(String::from).collect(),
+            value,
+            text: arg.to_string(),
+        })
     }
 }
 
-/// Applies `key.path=value` overrides to a TOML table, creating tables on the way.
-pub fn apply_overrides(table: &mut toml::Table, sets: &[String]) -> Result<(), ConfigError> {
-    for arg in sets {
-        let (key, raw) = arg
-            .split_once('=')
-            .ok_or_else(|| ConfigError::BadOverride {
-                arg: arg.clone(),
-                message: "expected key=value".into(),
-            })?;
-        let key = key.trim();
-        if key.is_empty() || key.split('.').any(str::is_empty) {
-            return Err(ConfigError::BadOverride {
-                arg: arg.clone(),
-                message: "empty key".into(),
-            });
-        }
-        let parts: Vec<&str> = key.split('.').collect();
+impl std::fmt::Display for Override {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.text)
+    }
+}
+
+impl Override {
+    /// The dotted key.
+    pub fn key(&self) -> String {
+        self.path.join(".")
+    }
+}
+
+/// Parses `KEY=VALUE` texts (tests, and tools that take overrides from somewhere other than clap).
+pub fn overrides(texts: &[&str]) -> Result<Vec<Override>, ConfigError> {
+    texts
+        .iter()
+        .map(|t| {
+            t.parse().map_err(|message| ConfigError::BadOverride {
+                arg: t.to_string(),
+                message,
+            })
+        })
+        .collect()
+}
+
+/// Applies overrides to a TOML table, creating tables on the way.
+pub fn apply_overrides(table: &mut toml::Table, sets: &[Override]) -> Result<(), ConfigError> {
+    for o in sets {
+        let (last, parents) = o.path.split_last().expect("an override has a key");
         let mut cur = &mut *table;
-        for (i, p) in parts[..parts.len() - 1].iter().enumerate() {
+        for (i, p) in parents.iter().enumerate() {
             let entry = cur
-                .entry((*p).to_string())
+                .entry(p.clone())
                 .or_insert_with(|| toml::Value::Table(toml::Table::new()));
             cur = match entry {
                 toml::Value::Table(t) => t,
                 _ => {
                     return Err(ConfigError::BadOverride {
-                        arg: arg.clone(),
-                        message: format!("{} is not a table", parts[..=i].join(".")),
+                        arg: o.text.clone(),
+                        message: format!("{} is not a table", o.path[..=i].join(".")),
                     });
                 }
             };
         }
-        cur.insert(parts[parts.len() - 1].to_string(), parse_value(raw.trim()));
+        cur.insert(last.clone(), o.value.clone());
     }
     Ok(())
 }
@@ -204,26 +242,23 @@ mod tests {
             .unwrap();
         apply_overrides(
             &mut t,
-            &[
-                "train.steps=25".into(),
-                "path=out/mw".into(),
-                "train.lr=0.5".into(),
-            ],
+            &overrides(&["train.steps=25", "path=out/mw", "train.lr=0.5"]).unwrap(),
         )
         .unwrap();
         let c: Cfg = from_table(t.clone(), "x").unwrap();
         assert_eq!(c.train.steps, 25);
         assert_eq!(c.path, "out/mw");
         assert_eq!(c.train.lr, 0.5);
-        apply_overrides(&mut t, &["train.stepz=3".into()]).unwrap();
+        apply_overrides(&mut t, &overrides(&["train.stepz=3"]).unwrap()).unwrap();
         let e = from_table::<Cfg>(t, "x.toml").unwrap_err().to_string();
         assert!(e.contains("stepz"), "{e}");
         let mut t2: toml::Table = "path = 'a'".parse().unwrap();
-        let e = apply_overrides(&mut t2, &["path.x=1".into()])
+        let e = apply_overrides(&mut t2, &overrides(&["path.x=1"]).unwrap())
             .unwrap_err()
             .to_string();
         assert!(e.contains("path is not a table"), "{e}");
-        assert!(apply_overrides(&mut t2, &["novalue".into()]).is_err());
+        assert!(overrides(&["novalue"]).is_err());
+        assert!(overrides(&["a..b=1"]).is_err());
     }
 
     #[test]
