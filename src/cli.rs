@@ -19,7 +19,7 @@ writing a checkpoint, or the run was already finished); 1 error; 2 usage; 3 the 
 pub struct DeviceFlag {
     /// Backend: cpu (alias flex: burn's flex CPU backend, the default), vulkan[:N], wgpu[:N] or cuda[:N] (the
     /// N-th GPU); the GPU ones need the cargo feature of the same name.
-    #[arg(long, default_value = "cpu", value_parser = device_arg)]
+    #[arg(long, default_value = "cpu", value_parser = DeviceParser)]
     pub device: String,
 }
 
@@ -97,7 +97,7 @@ pub struct RunFlags {
     /// Data parallel over these devices, e.g. cuda:0,cuda:1 or vulkan:0,vulkan:1 (cpu,cpu: two replicas on
     /// the CPU backend). train.batch_size is the global batch, split into equal slices, one per device; the
     /// gradients are summed on the first, which holds the optimizer. A run resumes on any device count.
-    #[arg(long, value_delimiter = ',', value_parser = device_arg, conflicts_with = "device")]
+    #[arg(long, value_delimiter = ',', value_parser = DeviceParser, conflicts_with = "device")]
     pub devices: Vec<String>,
 }
 
@@ -134,14 +134,48 @@ impl RunFlags {
     }
 }
 
-/// A `--device` value this build can run (the error names the feature to build with).
-fn device_arg(s: &str) -> Result<String, String> {
-    if s.trim().is_empty() {
-        return Err("an empty device name".into());
+/// `--device` / `--devices` values: the device forms, listed in `--help`, checked against what this build can
+/// run (the error names the feature to build with).
+#[derive(Debug, Clone, Copy)]
+struct DeviceParser;
+
+impl clap::builder::TypedValueParser for DeviceParser {
+    type Value = String;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<String, clap::Error> {
+        let fail = |message: String| {
+            let flag = arg.map_or("--device".to_string(), |a| format!("--{}", a.get_id()));
+            clap::Error::raw(
+                clap::error::ErrorKind::InvalidValue,
+                format!("invalid value for {flag}: {message}\n"),
+            )
+            .with_cmd(cmd)
+        };
+        let s = value.to_string_lossy();
+        if s.trim().is_empty() {
+            return Err(fail("an empty device name".into()));
+        }
+        avdc_train::device::parse_device(&s)
+            .map(|_| s.trim().to_string())
+            .map_err(|e| fail(e.to_string()))
     }
-    avdc_train::device::parse_device(s)
-        .map(|_| s.trim().to_string())
-        .map_err(|e| e.to_string())
+
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        Some(Box::new(
+            [
+                "cpu", "flex", "vulkan", "vulkan:N", "wgpu", "wgpu:N", "cuda", "cuda:N",
+            ]
+            .into_iter()
+            .map(clap::builder::PossibleValue::new),
+        ))
+    }
 }
 
 /// The command line, recorded in locks.

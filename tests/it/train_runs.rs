@@ -638,6 +638,14 @@ fn two_devices_train_like_one_and_a_run_resumes_on_any_device_count() {
         assert!(m.lines().skip(1).all(|l| l.ends_with(",4")), "{m}");
     }
 
+    // Every training tool's --help lists the device forms.
+    for tool in ["avdc-train", "avdc-finetune"] {
+        let t = expect_code(&run(tool, &args(&["--help"])), 0, tool);
+        assert!(
+            t.contains("possible values: cpu, flex, vulkan, vulkan:N, wgpu, wgpu:N, cuda, cuda:N"),
+            "{tool}: {t}"
+        );
+    }
     // Bad lists and a global batch that does not split are usage errors, before anything is written.
     let bad = tmp.path().join("bad");
     for (extra, needle) in [
