@@ -178,6 +178,7 @@ pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
                 return Ok(exit::OK);
             }
         };
+        let (device, devices) = a.flags.devices()?;
         let s = ablate::ablate(&AblateOptions {
             ablation,
             arms: arms(ablation, &a)?,
@@ -189,8 +190,8 @@ pub fn run_ablate(args: impl IntoIterator<Item = OsString>) -> i32 {
             eval_samples: a.eval_samples,
             eval_steps: a.eval_steps,
             time_budget: a.flags.time_budget,
-            device: a.flags.main_device()?,
-            devices: a.flags.devices()?,
+            device,
+            devices,
             stop: avdc_train::trainer::StopFlag::install(),
             command: command_line(),
         })?;

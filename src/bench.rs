@@ -30,7 +30,7 @@ use crate::exit;
 #[command(
     name = "avdc-ingest-bench",
     about = "Ingest throughput benchmark (frames/s)",
-    after_help = "Exit codes: 0 done; 1 error; 2 usage."
+    after_help = crate::cli::LOAD_HELP
 )]
 pub struct BenchArgs {
     /// Meta-World-layout input (default: $AVDC_SHARED_DATA/metaworld-avdc-dense, else

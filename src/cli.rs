@@ -107,8 +107,7 @@ impl RunFlags {
         &self,
         run: std::path::PathBuf,
     ) -> anyhow::Result<avdc_train::trainer::TrainOptions> {
-        let devices = self.devices()?;
-        let device = self.main_device()?;
+        let (device, devices) = self.devices()?;
         Ok(avdc_train::trainer::TrainOptions {
             resume_sets: self.set.sets.clone(),
             max_steps: self.max_steps,
@@ -120,17 +119,15 @@ impl RunFlags {
         })
     }
 
-    /// The `--devices` list (checked: no GPU twice), empty without one.
-    pub fn devices(&self) -> anyhow::Result<Vec<Device>> {
-        Ok(avdc_train::device::parse_device_list(&self.devices)?)
-    }
-
-    /// The device of the model and optimizer: the first of `--devices`, else `--device`.
-    pub fn main_device(&self) -> anyhow::Result<Device> {
-        Ok(match self.devices()?.first() {
+    /// The device of the model and optimizer (the first of `--devices`, else `--device`) and the `--devices`
+    /// list (checked: no GPU twice; empty without one).
+    pub fn devices(&self) -> anyhow::Result<(Device, Vec<Device>)> {
+        let devices = avdc_train::device::parse_device_list(&self.devices)?;
+        let main = match devices.first() {
             Some(d) => d.clone(),
             None => self.device.device()?,
-        })
+        };
+        Ok((main, devices))
     }
 }
 

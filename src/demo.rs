@@ -97,11 +97,6 @@ fn eval_at(
     })?)
 }
 
-fn write_file(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    avdc_checkpoints::atomic::write_atomic(path, bytes)
-        .with_context(|| format!("writing {}", path.display()))
-}
-
 /// Runs the demo; returns the summary.
 pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     let device = a.device.device()?;
@@ -164,7 +159,10 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
         (get("mse_mean"), get("mse_stderr"))
     } else {
         let r = eval_at(&step0, &data, a.eval_samples, &device)?;
-        write_file(&before_path, serde_json::to_string_pretty(&r)?.as_bytes())?;
+        avdc_train::trainer::write_file(
+            &before_path,
+            serde_json::to_string_pretty(&r)?.as_bytes(),
+        )?;
         (r.mse_mean, r.mse_stderr)
     };
     files.push(before_path);
@@ -187,7 +185,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     // 4. Evaluate the trained model.
     let after = eval_at(&run, &data, a.eval_samples, &device)?;
     let after_path = a.out.join("eval-trained.json");
-    write_file(
+    avdc_train::trainer::write_file(
         &after_path,
         serde_json::to_string_pretty(&after)?.as_bytes(),
     )?;
@@ -202,7 +200,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
     let frame_png = a.out.join("first-frame.png");
     let mut png = Vec::new();
     first.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
-    write_file(&frame_png, &png)?;
+    avdc_train::trainer::write_file(&frame_png, &png)?;
     let task = ds.meta(v)?.task.clone();
     let gif = a.out.join("sample.gif");
     let s = sample(&SampleOptions {
@@ -253,7 +251,7 @@ pub fn demo(a: &DemoArgs) -> anyhow::Result<DemoSummary> {
         text_encoder: after.text_encoder.clone(),
         files,
     };
-    write_file(
+    avdc_train::trainer::write_file(
         &a.out.join("summary.json"),
         serde_json::to_string_pretty(&summary)?.as_bytes(),
     )?;

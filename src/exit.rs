@@ -19,7 +19,7 @@ pub const HELP: &str = "Exit codes: 0 done; 1 error; 2 usage; 3 output folder lo
 4 finished but inputs were rejected (see manifest.json `rejects`) or verification found problems.";
 
 /// Prints an error with its whole cause chain to stderr.
-pub fn print_error(tool: &str, err: &anyhow::Error) {
+fn print_error(tool: &str, err: &anyhow::Error) {
     eprintln!("{tool}: error: {err}");
     for cause in err.chain().skip(1) {
         eprintln!("  caused by: {cause}");
@@ -27,9 +27,7 @@ pub fn print_error(tool: &str, err: &anyhow::Error) {
 }
 
 /// Parses arguments with clap; on `--help`/`--version` prints and returns `Err(0)`, on bad usage `Err(2)`.
-pub fn parse<P: clap::Parser>(
-    args: impl IntoIterator<Item = std::ffi::OsString>,
-) -> Result<P, i32> {
+fn parse<P: clap::Parser>(args: impl IntoIterator<Item = std::ffi::OsString>) -> Result<P, i32> {
     P::try_parse_from(args).map_err(|e| {
         let code = if e.use_stderr() { USAGE } else { OK };
         let _ = e.print();

@@ -47,20 +47,12 @@ pub struct FinetuneArgs {
 /// `avdc-finetune`.
 pub fn run_finetune(args: impl IntoIterator<Item = OsString>) -> i32 {
     exit::main("avdc-finetune", args, |a: FinetuneArgs| {
-        // The new run's config, with the command line's overrides: a preset, or (None) the source's own.
-        let config = match &a.config {
-            Some(p) => Some(RunConfig::load(p, &a.flags.set.sets)?),
-            None if a.flags.set.sets.is_empty() => None,
-            None => {
-                let src = avdc_train::checkpoint::open_checkpoint(
-                    &a.from,
-                    a.weights,
-                    &[],
-                    &burn::tensor::Device::flex(),
-                )?;
-                Some(src.config.with_overrides(&a.flags.set.sets)?)
-            }
-        };
+        // The new run's config: a preset, or (None) the source's own; the overrides apply to it in `finetune`.
+        let config = a
+            .config
+            .as_deref()
+            .map(|p| RunConfig::load(p, &[]))
+            .transpose()?;
         let mut train = a.flags.train_options(a.run.clone())?;
         train.data = Some(a.data.clone());
         train.steps = a.steps;
@@ -68,6 +60,7 @@ pub fn run_finetune(args: impl IntoIterator<Item = OsString>) -> i32 {
             from: a.from.clone(),
             weights: a.weights,
             config,
+            sets: a.flags.set.sets.clone(),
             lr: a.lr,
             train,
         })?;

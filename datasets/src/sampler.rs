@@ -30,9 +30,6 @@ pub enum SamplerError {
     /// A video with no frames cannot be sampled.
     #[error("video has no frames")]
     EmptyVideo,
-    /// An unknown sampler name (command line).
-    #[error("unknown sampler `{0}` (expected adaptive, consecutive, uniform or frameskip:K)")]
-    UnknownName(String),
 }
 
 /// How the frames of one clip are chosen. Serialised as `{"kind": "adaptive", "frames": 8}` etc.
@@ -110,26 +107,6 @@ impl SamplerKind {
 }
 
 impl Sampler {
-    /// Builds a sampler from its command-line name: `adaptive`, `consecutive`, `uniform`, or `frameskip:K`
-    /// (also `frameskip=K`), with `frames` = T.
-    pub fn from_name(name: &str, frames: usize) -> Result<Sampler, SamplerError> {
-        let sampler = match name {
-            "adaptive" => Sampler::Adaptive { frames },
-            "consecutive" => Sampler::Consecutive { frames },
-            "uniform" => Sampler::Uniform { frames },
-            other => {
-                let skip = other
-                    .strip_prefix("frameskip:")
-                    .or_else(|| other.strip_prefix("frameskip="))
-                    .and_then(|k| k.parse::<usize>().ok())
-                    .ok_or_else(|| SamplerError::UnknownName(other.to_string()))?;
-                Sampler::Frameskip { frames, skip }
-            }
-        };
-        sampler.validate()?;
-        Ok(sampler)
-    }
-
     /// The variant's name (`adaptive`, `consecutive`, `uniform`, `frameskip`).
     pub fn name(&self) -> &'static str {
         match self {

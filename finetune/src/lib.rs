@@ -10,7 +10,7 @@
 use std::path::PathBuf;
 
 use avdc_train::checkpoint::{WeightsChoice, open_checkpoint};
-use avdc_train::trainer::config::Provenance;
+use avdc_train::trainer::config::{Override, Provenance};
 use avdc_train::trainer::{
     RunConfig, RunConfigError, TrainError, TrainOptions, TrainOutcome, train,
 };
@@ -23,9 +23,11 @@ pub struct FinetuneOptions {
     pub from: PathBuf,
     /// Which source weights start the new run.
     pub weights: WeightsChoice,
-    /// The config of the new run when it is new (a preset, or the source's own config, with the command
-    /// line's overrides applied); its model section must equal the source's. `None`: the source's config.
+    /// The config of the new run when it is new (a preset); its model section must equal the source's.
+    /// `None`: the source's own config.
     pub config: Option<RunConfig>,
+    /// The command line's overrides of that config (a resumed fine-tuning run gets them as `train.resume_sets`).
+    pub sets: Vec<Override>,
     /// Learning rate of the new run (`train.optimizer.lr`; a resume refuses a change, like any optimisation
     /// setting).
     pub lr: Option<f64>,
@@ -58,26 +60,28 @@ pub enum FinetuneError {
 /// Starts (or resumes) the fine-tuning run.
 pub fn finetune(opts: FinetuneOptions) -> Result<TrainOutcome, FinetuneError> {
     let src = open_checkpoint(&opts.from, opts.weights, &[], &burn::tensor::Device::flex())?;
-    let mut cfg = opts.config.unwrap_or_else(|| src.config.clone());
+    let mut cfg = opts
+        .config
+        .unwrap_or_else(|| src.config.clone())
+        .with_overrides(&opts.sets)?;
     if cfg.model != src.config.model {
         return Err(FinetuneError::ModelMismatch {
             key: changed_key(&src.config.model, &cfg.model),
             source_dir: src.checkpoint.clone(),
         });
     }
+    let mut t = opts.train;
     if let Some(lr) = opts.lr {
         cfg.train.optimizer.lr = lr;
-        let saved = opts.train.run.join("config.toml");
-        if saved.exists() {
-            let run = RunConfig::load_saved(&saved, &[])?;
-            if run.train.optimizer.lr != lr {
-                return Err(RunConfigError::ChangedOnResume {
-                    key: "train.optimizer.lr".into(),
-                    run: opts.train.run.clone(),
-                }
-                .into());
-            }
-        }
+        // On a resume the learning rate is an override of the saved config like any other, and the resume
+        // rule refuses a change of it.
+        let set = format!("train.optimizer.lr={lr:e}");
+        t.resume_sets.push(set.parse().map_err(|message| {
+            RunConfigError::Load(avdc_train::trainer::config::ConfigError::BadOverride {
+                arg: set.clone(),
+                message,
+            })
+        })?);
     }
     cfg.provenance = Some(Provenance {
         source: src.checkpoint.clone(),
@@ -85,7 +89,6 @@ pub fn finetune(opts: FinetuneOptions) -> Result<TrainOutcome, FinetuneError> {
         weights: opts.weights,
         weights_sha256: hex::encode(Sha256::digest(&src.weights_bytes)),
     });
-    let mut t = opts.train;
     t.config = Some(cfg);
     t.init_weights = Some(src.weights_bytes);
     t.resume = true;

@@ -32,11 +32,11 @@ pub struct EvalSetArgs {
     /// data.holdout_every.
     #[arg(long)]
     pub config: PathBuf,
-    /// Config override, repeatable (`--set data.holdout_every=10`).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<avdc_train::trainer::config::Override>,
-    /// Clips in the set (they cycle over the videos, each pass with new draws, when N exceeds them).
-    #[arg(long)]
+    /// Overrides (e.g. `--set data.holdout_every=10`).
+    #[command(flatten)]
+    pub set: crate::cli::SetFlags,
+    /// Clips in the set, 1 or more (they cycle over the videos, each pass with new draws, when N exceeds them).
+    #[arg(long, value_parser = crate::cli::positive_arg)]
     pub count: usize,
     /// Seed of the draws (start frames and crops).
     #[arg(long, default_value_t = 0)]
@@ -51,11 +51,7 @@ pub struct EvalSetArgs {
 
 /// Runs the subcommand.
 pub fn run(a: &EvalSetArgs) -> anyhow::Result<i32> {
-    if a.count == 0 {
-        eprintln!("avdc-data: --count 0 is out of range (valid: 1 or more)");
-        return Ok(exit::USAGE);
-    }
-    let cfg = RunConfig::load_any(&a.config, &a.sets)
+    let cfg = RunConfig::load_any(&a.config, &a.set.sets)
         .with_context(|| format!("reading {}", a.config.display()))?;
     let (ds, _) = avdc_train::trainer::data::open_dataset(&a.dir, None, 2)?;
     let choice = match a.videos {

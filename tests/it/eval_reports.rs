@@ -154,6 +154,7 @@ fn eval_sets_are_deterministic_match_the_loader_and_refuse_another_dataset() {
             .unwrap();
     let got = set.batch(&ds, 0..3, &a).unwrap();
     let per = 3 * 16 * 16;
+    assert_eq!(loader.len(), 3, "one loader batch per clip of the set");
     for (i, lb) in loader.iter().enumerate() {
         assert_eq!(lb.samples[0].video, set.clips[i].video);
         assert_eq!(lb.samples[0].indices[0], set.clips[i].cond_frame);
@@ -484,7 +485,7 @@ fn sample_grids_hold_one_distinct_recorded_draw_per_row() {
     for f in ["00000.png", "00008.png", "00016.png", "00023.png"] {
         std::fs::copy(frames.join(f), truth.join(f)).unwrap();
     }
-    let sample = |out: &Path, extra: &[&str]| {
+    let sample = |out: &Path, seed: &str, extra: &[&str]| {
         let mut a = args(&["--run"]);
         a.extend([
             p(&trained_run()),
@@ -499,14 +500,14 @@ fn sample_grids_hold_one_distinct_recorded_draw_per_row() {
             "--steps",
             "2",
             "--seed",
-            "10",
+            seed,
         ]));
         a.extend(args(extra));
         run("avdc-sample", &a)
     };
     let grid = tmp.path().join("grid.png");
     let t = expect_code(
-        &sample(&grid, &["--n", "3", "--truth", &p(&truth)]),
+        &sample(&grid, "10", &["--n", "3", "--truth", &p(&truth)]),
         0,
         "grid",
     );
@@ -547,23 +548,7 @@ fn sample_grids_hold_one_distinct_recorded_draw_per_row() {
     assert_eq!(rec["step"], 3);
     // Row i is the draw `--n 1 --seed <seed + i>` gives on its own.
     let one = tmp.path().join("one.gif");
-    let mut a = args(&["--run"]);
-    a.extend([
-        p(&trained_run()),
-        "--image".into(),
-        p(&frames.join("00000.png")),
-        "--out".into(),
-        p(&one),
-    ]);
-    a.extend(args(&[
-        "--text",
-        "button press",
-        "--steps",
-        "2",
-        "--seed",
-        "11",
-    ]));
-    expect_code(&run("avdc-sample", &a), 0, "single draw");
+    expect_code(&sample(&one, "11", &[]), 0, "single draw");
     let single = image::open(one.with_extension("png")).unwrap().to_rgb8();
     assert_eq!(single.height(), 256);
     for c in 0..4 {
@@ -575,13 +560,13 @@ fn sample_grids_hold_one_distinct_recorded_draw_per_row() {
     }
     // --n 0 and a truth of the wrong length are refused.
     let t = expect_code(
-        &sample(&tmp.path().join("z.png"), &["--n", "0"]),
+        &sample(&tmp.path().join("z.png"), "10", &["--n", "0"]),
         2,
         "--n 0",
     );
     assert!(t.contains("--n"), "{t}");
     let t = expect_code(
-        &sample(&tmp.path().join("w.png"), &["--truth", &p(&frames)]),
+        &sample(&tmp.path().join("w.png"), "10", &["--truth", &p(&frames)]),
         1,
         "long truth",
     );

@@ -33,14 +33,7 @@ pub fn generate(
     // The text conditioning is computed once, not at every denoising step (same result); the batch is split
     // over replicas, one per thread (`crate::parallel`).
     let model = &crate::parallel::BatchSplit::new(b, || CachingDenoiser::new(model));
-    let out = if steps >= diffusion.timesteps() {
-        diffusion.p_sample_loop(model, shape, xc, tokens, guidance, &mut rng, false)?
-    } else {
-        let eta = diffusion.config().ddim_eta;
-        diffusion.ddim_sample(
-            model, shape, xc, tokens, guidance, steps, eta, &mut rng, false,
-        )?
-    };
+    let out = diffusion.sample(model, shape, xc, tokens, guidance, steps, &mut rng, false)?;
     let v = out
         .out
         .clamp(0.0, 1.0)

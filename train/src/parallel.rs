@@ -46,17 +46,17 @@ fn pool_cache() -> &'static Mutex<HashMap<(usize, usize), PoolSet>> {
 }
 
 /// Threads of replica `i` of `r` sharing `threads`.
-pub fn threads_of(threads: usize, r: usize, i: usize) -> usize {
+fn threads_of(threads: usize, r: usize, i: usize) -> usize {
     threads / r + usize::from(i < threads % r)
 }
 
 /// Replicas for a batch of `batch` on `threads` threads: `min(batch, threads)`, at least one.
-pub fn replicas_for(batch: usize, threads: usize) -> usize {
+fn replicas_for(batch: usize, threads: usize) -> usize {
     batch.min(threads).max(1)
 }
 
 /// The contiguous slices of `0..batch` for `r` replicas: sizes differ by at most one, larger ones first.
-pub fn slices(batch: usize, r: usize) -> Vec<Range<usize>> {
+fn slices(batch: usize, r: usize) -> Vec<Range<usize>> {
     let r = r.clamp(1, batch.max(1));
     let mut out = Vec::with_capacity(r);
     let mut start = 0;
@@ -96,8 +96,6 @@ fn replica_pools(threads: usize, r: usize) -> Option<PoolSet> {
 pub struct Split {
     /// One slice of the batch per replica.
     pub slices: Vec<Range<usize>>,
-    /// Threads the caller's pool has (the budget shared by the replicas).
-    pub threads: usize,
     pools: Option<PoolSet>,
 }
 
@@ -113,7 +111,6 @@ impl Split {
         let r = replicas_for(batch, threads);
         Split {
             slices: slices(batch, r),
-            threads,
             pools: replica_pools(threads, r),
         }
     }
@@ -126,7 +123,6 @@ impl Split {
         let n = n.max(1);
         Split {
             slices: slices(batch, n),
-            threads,
             pools: replica_pools(threads, n),
         }
     }

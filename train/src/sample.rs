@@ -199,12 +199,10 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
     let mut kinds = Vec::new();
     if let Some(dir) = &opts.truth {
         let t = truth_frames(dir, cfg, (ow, oh))?;
-        let data: Vec<f32> = if t.len() == frames + 1 {
-            t.concat()
+        let truth = if t.len() == frames + 1 {
+            Video::from_frame_major(&t.concat(), frames + 1, oh, ow)
         } else if t.len() == frames {
-            let mut d = cond.clone();
-            d.extend(t.concat());
-            d
+            with_cond(&cond, &t.concat(), frames, oh, ow)
         } else {
             return Err(TrainError::Io {
                 path: dir.clone(),
@@ -216,7 +214,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
                 )),
             });
         };
-        rows.push(Video::from_frame_major(&data, frames + 1, oh, ow));
+        rows.push(truth);
         kinds.push("truth".to_string());
     }
     let diffusion = GaussianDiffusion::new(cfg.diffusion.clone())?;
@@ -260,11 +258,7 @@ pub fn sample(opts: &SampleOptions) -> Result<SampleFiles, TrainError> {
         weights: opts.model.weights,
         image: opts.image.clone(),
         text: opts.text.clone(),
-        sampler: if steps >= diffusion.timesteps() {
-            "ddpm"
-        } else {
-            "ddim"
-        },
+        sampler: diffusion.sampler_kind(steps),
         steps,
         eta: cfg.diffusion.ddim_eta,
         guidance,

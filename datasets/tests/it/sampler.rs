@@ -1,7 +1,7 @@
 //! The frame samplers against hand-computed index tables (formulas of `docs/reference.md#frame-sampling`),
 //! edge cases included: L = 1, L < T, s = L − 1.
 
-use avdc_datasets::sampler::{ItemIndex, Sampler, SamplerError, uniform_below};
+use avdc_datasets::sampler::{ItemIndex, Sampler, SamplerError, SamplerKind, uniform_below};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
 
@@ -134,26 +134,34 @@ fn invalid_configs_and_videos_are_refused() {
 
 #[test]
 fn names_and_serde_round_trip() {
+    // A config's kind plus the model's clip length.
     assert_eq!(
-        Sampler::from_name("adaptive", 8).unwrap(),
+        SamplerKind::Adaptive {}.with_frames(8).unwrap(),
         Sampler::Adaptive { frames: 8 }
     );
     assert_eq!(
-        Sampler::from_name("consecutive", 8).unwrap(),
+        SamplerKind::Consecutive {}.with_frames(8).unwrap(),
         Sampler::Consecutive { frames: 8 }
     );
     assert_eq!(
-        Sampler::from_name("uniform", 7).unwrap(),
+        SamplerKind::Uniform {}.with_frames(7).unwrap(),
         Sampler::Uniform { frames: 7 }
     );
     assert_eq!(
-        Sampler::from_name("frameskip:4", 8).unwrap(),
+        SamplerKind::Frameskip { skip: 4 }.with_frames(8).unwrap(),
         Sampler::Frameskip { frames: 8, skip: 4 }
     );
     assert!(matches!(
-        Sampler::from_name("random", 8),
-        Err(SamplerError::UnknownName(_))
+        SamplerKind::Uniform {}.with_frames(1),
+        Err(SamplerError::TooFewFrames { frames: 1, .. })
     ));
+    assert!(matches!(
+        SamplerKind::Frameskip { skip: 0 }.with_frames(8),
+        Err(SamplerError::ZeroSkip)
+    ));
+    let kind: SamplerKind = serde_json::from_str(r#"{"kind":"adaptive"}"#).unwrap();
+    assert_eq!(kind, SamplerKind::Adaptive {});
+    assert!(serde_json::from_str::<SamplerKind>(r#"{"kind":"adaptive","frames":8}"#).is_err());
     let json = serde_json::to_string(&Sampler::Frameskip { frames: 8, skip: 2 }).unwrap();
     assert_eq!(json, r#"{"kind":"frameskip","frames":8,"skip":2}"#);
     let back: Sampler = serde_json::from_str(&json).unwrap();

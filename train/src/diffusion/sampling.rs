@@ -284,6 +284,15 @@ impl GaussianDiffusion {
         Ok(Self::finish(img, all))
     }
 
+    /// The sampler [`Self::sample`] runs for `steps` steps: `ddpm` at the diffusion's timesteps, `ddim` below.
+    pub fn sampler_kind(&self, steps: usize) -> &'static str {
+        if steps < self.timesteps() {
+            "ddim"
+        } else {
+            "ddpm"
+        }
+    }
+
     /// `sample` with `steps` sampling steps (the original's `sampling_timesteps`): ancestral DDPM when
     /// `steps == T`, DDIM (η from the config) below. `x_cond` `[B, 3, H, W]`, `tokens` `[B, L, D]`, `shape`
     /// `[B, 3F, H, W]`.

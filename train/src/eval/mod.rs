@@ -159,8 +159,6 @@ fn same_dir(a: &Path, b: &Path) -> bool {
     }
 }
 
-/// Refuses a sampling-step count the run's diffusion cannot take: 0, or more than its `diffusion.timesteps`
-/// (DDIM walks a subset of the trained timesteps). `flag` names the option for the message.
 /// The sampling steps of an evaluation or a sample: `steps` for the run of `cfg` (its `sample.steps` when
 /// `None`). A count above the run's `diffusion.timesteps` is a usage error naming `flag`.
 pub fn sampling_steps(
@@ -220,6 +218,7 @@ pub fn open_for_eval(opts: &EvalOptions) -> Result<LoadedModel, TrainError> {
     check_options(opts)?;
     let loaded = opts.model.open()?;
     warn_skipped(&loaded.skipped);
+    // A usage error before the dataset and the text encoder are opened.
     sampling_steps("--steps", opts.model.steps, &loaded.config)?;
     Ok(loaded)
 }
@@ -317,11 +316,7 @@ pub fn evaluate_loaded(
         step: loaded.state.step,
         weights: opts.model.weights,
         sampler: SamplerInfo {
-            kind: if steps >= diffusion.timesteps() {
-                "ddpm"
-            } else {
-                "ddim"
-            },
+            kind: diffusion.sampler_kind(steps),
             steps,
             timesteps: diffusion.timesteps(),
             eta: cfg.diffusion.ddim_eta,

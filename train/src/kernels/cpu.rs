@@ -472,6 +472,127 @@ fn col2im_block(sh: &SpatialShape, dcols: &[f32], (g0, g1): (usize, usize), dxb:
     }
 }
 
+/// The gemm parallelism of one work item: none inside a parallel loop over items, else gemm's own for a
+/// product this large.
+fn item_gemm(in_items: bool, m: usize, n: usize, k: usize) -> Parallelism {
+    if in_items {
+        Parallelism::None
+    } else {
+        parallelism(m, n, k)
+    }
+}
+
+/// One column block of the forward: `out_b[:, c0..c0+nb] = W [Co, rows] · rhs [rows, nb] + bias`.
+///
+/// # Safety
+/// `ob` is batch item b's output `[Co, n]`; `rhs` addresses `rows × nb` valid elements.
+unsafe fn forward_block(
+    sh: &SpatialShape,
+    w: &[f32],
+    bias: &[f32],
+    rhs: Mat,
+    ob: *mut f32,
+    (c0, nb): (usize, usize),
+    in_items: bool,
+) {
+    let (n, rows) = (sh.n_out(), sh.rows());
+    // A write-only gemm, then the bias: faster than accumulating onto a bias-filled output.
+    unsafe {
+        mm_with(
+            sh.co,
+            nb,
+            rows,
+            ob.add(c0),
+            n as isize,
+            1,
+            false,
+            Mat {
+                ptr: w.as_ptr(),
+                rs: rows as isize,
+                cs: 1,
+            },
+            rhs,
+            item_gemm(in_items, sh.co, nb, rows),
+        );
+        for (o, b) in bias.iter().enumerate() {
+            let row = std::slice::from_raw_parts_mut(ob.add(o * n + c0), nb);
+            row.iter_mut().for_each(|v| *v += b);
+        }
+    }
+}
+
+/// One column block of dW: `dWᵀ [rows, Co] += lhs [rows, nb] · dY_b[:, c0..c0+nb]ᵀ`.
+///
+/// # Safety
+/// `dwt` addresses `rows × Co` elements no other thread writes; `lhs` addresses `rows × nb`.
+unsafe fn dw_block(
+    sh: &SpatialShape,
+    lhs: Mat,
+    dyb: &[f32],
+    dwt: *mut f32,
+    (c0, nb): (usize, usize),
+    in_items: bool,
+) {
+    let (n, rows) = (sh.n_out(), sh.rows());
+    unsafe {
+        mm_with(
+            rows,
+            sh.co,
+            nb,
+            dwt,
+            sh.co as isize,
+            1,
+            true,
+            lhs,
+            Mat {
+                ptr: dyb.as_ptr().add(c0),
+                rs: 1,
+                cs: n as isize,
+            },
+            item_gemm(in_items, rows, sh.co, nb),
+        );
+    }
+}
+
+/// One column block of the stride-1 dx, a conv of dY with the flipped kernel (`dsh`: Co → Ci):
+/// `dx_b[:, c0..c0+nb] = W̃ [Ci, Co·k·k] · im2col(dY_b) [Co·k·k, nb]`.
+///
+/// # Safety
+/// `dxb` is batch item b's `[Ci, n]` gradient, columns `c0..c0+nb` written by this call only; `dycols` holds
+/// `Co·k·k × nb` elements.
+unsafe fn dx_block(
+    dsh: &SpatialShape,
+    wf: &[f32],
+    dycols: &[f32],
+    dxb: *mut f32,
+    (c0, nb): (usize, usize),
+    in_items: bool,
+) {
+    let (kk, n) = (dsh.rows(), dsh.n_out());
+    unsafe {
+        mm_with(
+            dsh.co,
+            nb,
+            kk,
+            dxb.add(c0),
+            n as isize,
+            1,
+            false,
+            Mat {
+                ptr: wf.as_ptr(),
+                rs: kk as isize,
+                cs: 1,
+            },
+            Mat {
+                ptr: dycols.as_ptr(),
+                rs: nb as isize,
+                cs: 1,
+            },
+            item_gemm(in_items, dsh.co, nb, kk),
+        );
+    }
+}
+
 /// Per-frame k×k conv (stride `s`, padding k/2): `[B, Ci, F, H, W]` → `[B, Co, F, Ho, Wo]`.
 /// The im2col matrix is built and multiplied one column block at a time ([`Blocking`]).
 pub fn spatial_forward(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
@@ -497,16 +618,10 @@ pub fn spatial_forward_with(
     let mut out = vec![0.0f32; sh.out_len()];
     let mut cols = block_scratch(sh, rows, &block_list);
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
-    let wmat = Mat {
-        ptr: w.as_ptr(),
-        rs: rows as isize,
-        cs: 1,
-    };
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         let ob = &mut out[bi * sh.co * n..][..sh.co * n];
-        // out_b [Co, cols] = W [Co, rows] · im2col [rows, cols], then + bias (a write-only gemm is
-        // faster than accumulating onto a bias-filled output).
+        // out_b [Co, cols] = W [Co, rows] · im2col [rows, cols] + bias, one column block at a time.
         for &(g0, g1) in &block_list {
             let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
             let rhs = if sh.is_pointwise() {
@@ -523,23 +638,8 @@ pub fn spatial_forward_with(
                     cs: 1,
                 }
             };
-            unsafe {
-                mm(
-                    sh.co,
-                    nb,
-                    rows,
-                    ob.as_mut_ptr().add(c0),
-                    n as isize,
-                    1,
-                    false,
-                    wmat,
-                    rhs,
-                );
-            }
-            for (o, row) in ob.chunks_exact_mut(n).enumerate() {
-                let b = bias[o];
-                row[c0..c0 + nb].iter_mut().for_each(|v| *v += b);
-            }
+            // SAFETY: `ob` is this batch item's output; `rhs` views `xb` or `cols`.
+            unsafe { forward_block(sh, w, bias, rhs, ob.as_mut_ptr(), (c0, nb), false) };
         }
     }
     out
@@ -566,39 +666,43 @@ fn spatial_forward_items(
             let xb = &x[bi * x_per_b..][..x_per_b];
             let mut cols = Scratch::new(rows * nb);
             im2col_block(sh, xb, (g0, g1), &mut cols);
+            let rhs = Mat {
+                ptr: cols.as_ptr(),
+                rs: nb as isize,
+                cs: 1,
+            };
             // SAFETY: item (bi, block) writes columns c0..c0+nb of every row of batch item bi's output,
             // which no other item writes; the buffer has room for all of them.
             unsafe {
                 let ob = { out_p }.0.add(bi * sh.co * n);
-                mm_with(
-                    sh.co,
-                    nb,
-                    rows,
-                    ob.add(c0),
-                    n as isize,
-                    1,
-                    false,
-                    Mat {
-                        ptr: w.as_ptr(),
-                        rs: rows as isize,
-                        cs: 1,
-                    },
-                    Mat {
-                        ptr: cols.as_ptr(),
-                        rs: nb as isize,
-                        cs: 1,
-                    },
-                    Parallelism::None,
-                );
-                for (o, b) in bias.iter().enumerate() {
-                    let row = std::slice::from_raw_parts_mut(ob.add(o * n + c0), nb);
-                    row.iter_mut().for_each(|v| *v += b);
-                }
+                forward_block(sh, w, bias, rhs, ob, (c0, nb), true);
             }
         });
     // SAFETY: the items together wrote every element (every column block of every row of every batch item).
     unsafe { out.set_len(sh.out_len()) };
     out
+}
+
+/// The stride-1 dx as a conv of dY (`Co → Ci`): the flipped kernel, that conv's shape and its column blocks.
+fn transposed(
+    sh: &SpatialShape,
+    w: &[f32],
+    bl: Blocking,
+) -> (Vec<f32>, SpatialShape, Vec<(usize, usize)>) {
+    let dsh = SpatialShape {
+        ci: sh.co,
+        co: sh.ci,
+        ..*sh
+    };
+    let dblocks = blocks(&dsh, dsh.rows(), sh.ci, bl);
+    (flipped_kernel(sh, w), dsh, dblocks)
+}
+
+/// `db[o] += Σ dY_b[o, :]` for one batch item's `[C, n]` gradient.
+fn add_bias_grad(db: &mut [f32], dyb: &[f32], n: usize) {
+    for (o, row) in dyb.chunks_exact(n).enumerate() {
+        db[o] += row.iter().sum::<f32>();
+    }
 }
 
 /// The kernel of the transposed conv (stride 1): `W̃[i, (o, ey, ex)] = W[o, i, k−1−ey, k−1−ex]`, `[Ci, Co·k·k]`.
@@ -671,13 +775,7 @@ pub fn spatial_backward_with(
     let mut cols = block_scratch(sh, rows, &block_list);
     // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
     let mut flipped = (need_dx && im2 && sh.s == 1).then(|| {
-        let wf = flipped_kernel(sh, w);
-        let dsh = SpatialShape {
-            ci: sh.co,
-            co: sh.ci,
-            ..*sh
-        };
-        let dblocks = blocks(&dsh, dsh.rows(), sh.ci, bl);
+        let (wf, dsh, dblocks) = transposed(sh, w, bl);
         let buf = block_scratch(&dsh, dsh.rows(), &dblocks);
         (wf, dsh, dblocks, buf)
     });
@@ -694,9 +792,7 @@ pub fn spatial_backward_with(
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         let dyb = &dy[bi * sh.co * n..][..sh.co * n];
-        for (o, row) in dyb.chunks_exact(n).enumerate() {
-            db[o] += row.iter().sum::<f32>();
-        }
+        add_bias_grad(&mut db, dyb, n);
         // dWᵀ [rows, Co] += cols_b [rows, N] · dY_bᵀ [N, Co], one column block (a slice of N) at a time.
         for &(g0, g1) in &block_list {
             let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
@@ -714,23 +810,8 @@ pub fn spatial_backward_with(
                     cs: 1,
                 }
             };
-            unsafe {
-                mm(
-                    rows,
-                    sh.co,
-                    nb,
-                    dwt.as_mut_ptr(),
-                    sh.co as isize,
-                    1,
-                    true,
-                    lhs,
-                    Mat {
-                        ptr: dyb.as_ptr().add(c0),
-                        rs: 1,
-                        cs: n as isize,
-                    },
-                );
-            }
+            // SAFETY: `dwt` is this call's; `lhs` views `cols` or `xb`.
+            unsafe { dw_block(sh, lhs, dyb, dwt.as_mut_ptr(), (c0, nb), false) };
         }
         let Some(dx) = dx.as_mut() else {
             continue;
@@ -742,27 +823,8 @@ pub fn spatial_backward_with(
             for &(g0, g1) in dblocks.iter() {
                 let (c0, nb) = (g0 * dsh.wo(), (g1 - g0) * dsh.wo());
                 im2col_block(dsh, dyb, (g0, g1), &mut dycols[..kk * nb]);
-                unsafe {
-                    mm(
-                        sh.ci,
-                        nb,
-                        kk,
-                        dxb.as_mut_ptr().add(c0),
-                        n as isize,
-                        1,
-                        false,
-                        Mat {
-                            ptr: wf.as_ptr(),
-                            rs: kk as isize,
-                            cs: 1,
-                        },
-                        Mat {
-                            ptr: dycols.as_ptr(),
-                            rs: nb as isize,
-                            cs: 1,
-                        },
-                    );
-                }
+                // SAFETY: `dxb` is this batch item's gradient; `dycols` holds the block.
+                unsafe { dx_block(dsh, wf, dycols, dxb.as_mut_ptr(), (c0, nb), false) };
             }
             continue;
         }
@@ -830,9 +892,7 @@ fn spatial_backward_items(
     let mut db = vec![0.0f32; sh.co];
     for bi in 0..sh.b {
         let dyb = &dy[bi * sh.co * n..][..sh.co * n];
-        for (o, row) in dyb.chunks_exact(n).enumerate() {
-            db[o] += row.iter().sum::<f32>();
-        }
+        add_bias_grad(&mut db, dyb, n);
     }
     let items = work_items(sh.b, block_list);
     let groups = rayon::current_num_threads().min(items.len()).max(1);
@@ -848,29 +908,13 @@ fn spatial_backward_items(
                 let xb = &x[bi * x_per_b..][..x_per_b];
                 let dyb = &dy[bi * sh.co * n..][..sh.co * n];
                 im2col_block(sh, xb, (g0, g1), &mut cols[..rows * nb]);
+                let lhs = Mat {
+                    ptr: cols.as_ptr(),
+                    rs: nb as isize,
+                    cs: 1,
+                };
                 // SAFETY: `dwt` is this group's own; the views lie inside `cols` and `dy`.
-                unsafe {
-                    mm_with(
-                        rows,
-                        sh.co,
-                        nb,
-                        dwt.as_mut_ptr(),
-                        sh.co as isize,
-                        1,
-                        true,
-                        Mat {
-                            ptr: cols.as_ptr(),
-                            rs: nb as isize,
-                            cs: 1,
-                        },
-                        Mat {
-                            ptr: dyb.as_ptr().add(c0),
-                            rs: 1,
-                            cs: n as isize,
-                        },
-                        Parallelism::None,
-                    );
-                }
+                unsafe { dw_block(sh, lhs, dyb, dwt.as_mut_ptr(), (c0, nb), true) };
             }
             dwt
         })
@@ -885,14 +929,8 @@ fn spatial_backward_items(
             .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, b)| *a += b));
     }
     let dx = need_dx.then(|| {
-        let wf = flipped_kernel(sh, w);
-        let dsh = SpatialShape {
-            ci: sh.co,
-            co: sh.ci,
-            ..*sh
-        };
+        let (wf, dsh, dblocks) = transposed(sh, w, bl);
         let kk = dsh.rows();
-        let dblocks = blocks(&dsh, kk, sh.ci, bl);
         let mut dx = Vec::<f32>::with_capacity(sh.x_len());
         let dx_p = SharedPtr(dx.as_mut_ptr());
         work_items(sh.b, &dblocks)
@@ -904,26 +942,8 @@ fn spatial_backward_items(
                 im2col_block(&dsh, dyb, (g0, g1), &mut dycols);
                 // SAFETY: item (bi, block) writes columns c0..c0+nb of every row of dx_b, and nothing else.
                 unsafe {
-                    mm_with(
-                        sh.ci,
-                        nb,
-                        kk,
-                        { dx_p }.0.add(bi * x_per_b + c0),
-                        n as isize,
-                        1,
-                        false,
-                        Mat {
-                            ptr: wf.as_ptr(),
-                            rs: kk as isize,
-                            cs: 1,
-                        },
-                        Mat {
-                            ptr: dycols.as_ptr(),
-                            rs: nb as isize,
-                            cs: 1,
-                        },
-                        Parallelism::None,
-                    );
+                    let dxb = { dx_p }.0.add(bi * x_per_b);
+                    dx_block(&dsh, &wf, &dycols, dxb, (c0, nb), true);
                 }
             });
         // SAFETY: stride 1, so dx_b has the output's N columns per row, all written by the items.
@@ -1035,9 +1055,7 @@ pub fn temporal_backward(
     for bi in 0..sh.b {
         let xb = &x[bi * c * fp..][..c * fp];
         let dyb = &dy[bi * c * fp..][..c * fp];
-        for (o, row) in dyb.chunks_exact(fp).enumerate() {
-            db[o] += row.iter().sum::<f32>();
-        }
+        add_bias_grad(&mut db, dyb, fp);
         for t in 0..kt {
             let Some((f0, g0, len)) = sh.tap(t) else {
                 continue;

@@ -550,27 +550,21 @@ impl RunConfig {
         what: &Path,
     ) -> Result<RunConfig, RunConfigError> {
         upgrade::to_current(&mut table, missing, what)?;
-        let what = what.display().to_string();
-        if sets.is_empty() {
-            let c: RunConfig = table::from_table(table, &what)?;
-            c.validate()?;
-            return Ok(c);
-        }
-        // The file on its own first, so that an error is blamed on what caused it: the file or the overrides.
-        let file: RunConfig = table::from_table(table.clone(), &what)?;
+        let file: RunConfig = table::from_table(table, &what.display().to_string())?;
         let file_ok = file.validate();
-        let blame = |e: RunConfigError| RunConfigError::Override {
-            sets: join(sets),
-            source: Box::new(e),
-        };
-        table::apply_overrides(&mut table, sets).map_err(|e| blame(e.into()))?;
-        let c: RunConfig =
-            table::from_table(table, "the overridden config").map_err(|e| blame(e.into()))?;
-        match c.validate() {
-            Ok(()) => Ok(c),
-            Err(e) if file_ok.is_ok() => Err(blame(e)),
-            Err(e) => Err(e),
+        if sets.is_empty() {
+            file_ok?;
+            return Ok(file);
         }
+        // Errors are blamed on what caused them: an inconsistency the file already had stays the file's.
+        file.with_overrides(sets).map_err(|e| match e {
+            RunConfigError::Override { source, .. }
+                if file_ok.is_err() && matches!(*source, RunConfigError::Inconsistent { .. }) =>
+            {
+                *source
+            }
+            e => e,
+        })
     }
 
     /// This config with the command line's `key=value` overrides applied (and checked). Code changes typed
