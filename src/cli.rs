@@ -24,9 +24,11 @@ pub struct DeviceFlag {
 }
 
 impl DeviceFlag {
-    /// The device (the name was checked when the arguments were parsed).
+    /// The device, opened (the name was checked when the arguments were parsed); logs which adapter it is.
     pub fn device(&self) -> anyhow::Result<Device> {
-        Ok(avdc_train::device::parse_device(&self.device)?)
+        let (device, info) = avdc_train::device::open(&self.device)?;
+        eprintln!("device {info}");
+        Ok(device)
     }
 }
 
@@ -122,7 +124,11 @@ impl RunFlags {
     /// The device of the model and optimizer (the first of `--devices`, else `--device`) and the `--devices`
     /// list (checked: no GPU twice; empty without one).
     pub fn devices(&self) -> anyhow::Result<(Device, Vec<Device>)> {
-        let devices = avdc_train::device::parse_device_list(&self.devices)?;
+        let mut devices = Vec::with_capacity(self.devices.len());
+        for (device, info) in avdc_train::device::open_list(&self.devices)? {
+            eprintln!("device {info}");
+            devices.push(device);
+        }
         let main = match devices.first() {
             Some(d) => d.clone(),
             None => self.device.device()?,

@@ -95,8 +95,12 @@ pub fn exit_code(err: &anyhow::Error) -> i32 {
                 _ => ERROR,
             };
         }
-        if cause.is::<Usage>() || cause.is::<DeviceError>() {
+        if cause.is::<Usage>() {
             return USAGE;
+        }
+        if let Some(e) = cause.downcast_ref::<DeviceError>() {
+            // A bad name is a usage error; a machine without the GPU stack is an error.
+            return if e.is_usage() { USAGE } else { ERROR };
         }
         if cause.is::<Locked>() {
             return LOCKED;

@@ -218,7 +218,8 @@ fn run_bench(b: &BenchArgs) -> anyhow::Result<i32> {
     } else {
         b.threads.clone()
     };
-    let device = b.device.device()?;
+    let (device, info) = avdc_train::device::open(&b.device.device)?;
+    eprintln!("device {info}");
     if b.ops {
         let r = bench::ops_series(&cfg, b.batch, &threads, b.rounds, &device)?;
         eprint!("{}", r.table());
@@ -239,7 +240,8 @@ fn run_bench(b: &BenchArgs) -> anyhow::Result<i32> {
             .num_threads(threads[0])
             .build()
             .map_err(|e| anyhow!("a pool of {} threads: {e}", threads[0]))?;
-        let r = pool.install(|| bench::bench(&cfg, opts, &device))?;
+        let mut r = pool.install(|| bench::bench(&cfg, opts, &device))?;
+        r.device = info.to_string();
         println!("{}", serde_json::to_string(&r)?);
         return Ok(exit::OK);
     }

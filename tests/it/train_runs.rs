@@ -661,6 +661,162 @@ fn two_devices_train_like_one_and_a_run_resumes_on_any_device_count() {
     }
 }
 
+/// The device the device-move test trains and evaluates on: `AVDC_TEST_DEVICE` (as the golden tests of
+/// avdc-train read it; CI's software-Vulkan stage sets `vulkan`), the CPU when unset.
+fn test_device() -> String {
+    std::env::var("AVDC_TEST_DEVICE")
+        .ok()
+        .map(|s| s.trim().to_ascii_lowercase())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "cpu".into())
+}
+
+/// A run moves between devices and continues: 2 steps on the test device, 2 more resumed on the CPU, then
+/// evaluated and benchmarked on the test device. Checkpoints hold the weights as host f32 tensors, and every
+/// random draw of a step comes from the run's host RNG, so the moved run follows a CPU-only run: exactly when
+/// the test device is the CPU; on a GPU within the float tolerance of other summation orders (relative 1e-3 on
+/// loss and gradient norm; 1e-3 absolute on the weights, where Adam turns a near-zero gradient's rounding
+/// into an update of up to the learning rate's size per step).
+///
+/// The model is the small one with two levels (`model.channel_mult=[1,2]`): every distinct kernel costs lavapipe,
+/// CI's software Vulkan device, one to two seconds to compile, and a third level adds its own set.
+#[test]
+fn a_run_moves_between_devices_and_continues() {
+    let dev = test_device();
+    let on_gpu = !matches!(dev.as_str(), "cpu" | "flex");
+    let tmp = tempfile::tempdir().unwrap();
+    let mut model_sets = small_sets();
+    model_sets.extend([
+        "model.channel_mult=[1,2]".to_string(),
+        "model.attention_resolutions=[2]".to_string(),
+    ]);
+    let base = |dir: &Path, steps: u64, device: &str| {
+        let mut a = args(&["--config"]);
+        a.extend([p(&tiny_preset()), "--run".into(), p(dir), "--resume".into()]);
+        let mut sets = model_sets.clone();
+        sets.push(format!("data.path={}", dataset().display()));
+        sets.push("train.steps=4".into());
+        a.extend(set_args(&sets));
+        a.extend(["--max-steps".into(), steps.to_string()]);
+        a.extend(["--device".into(), device.to_string()]);
+        a
+    };
+    let go = |dir: &Path, steps: u64, device: &str| {
+        let what = format!("{} to step {steps} on {device}", p(dir));
+        let t = expect_code(&run("avdc-train", &base(dir, steps, device)), 0, &what);
+        assert_eq!(latest_step(dir), steps, "{what}: {t}");
+        // The tool says which adapter it opened.
+        assert!(t.contains(&format!("device {device}: ")), "{what}: {t}");
+        t
+    };
+    let reference = tmp.path().join("cpu-only");
+    go(&reference, 4, "cpu");
+    let moved = tmp.path().join("moved");
+    go(&moved, 2, &dev);
+    go(&moved, 4, "cpu");
+
+    let (want, got) = (
+        loss_rows(&reference.join("metrics.csv")),
+        loss_rows(&moved.join("metrics.csv")),
+    );
+    assert_eq!(want.len(), 4);
+    if on_gpu {
+        assert_losses_close(&want, &got, 1e-3, &dev);
+        let d = weights_diff(&ckpt(&reference, 4), &ckpt(&moved, 4));
+        assert!(d < 1e-3, "{dev} then cpu: final weights differ by {d}");
+    } else {
+        assert_eq!(want, got, "cpu then cpu");
+        assert_same_weights(&ckpt(&reference, 4), &ckpt(&moved, 4), "cpu then cpu");
+    }
+
+    // Evaluated on the test device and on the CPU: the same numbers, within the same tolerance.
+    let eval = |device: &str| {
+        let mut a = args(&["--run"]);
+        a.extend([p(&moved), "--data".into(), p(&dataset())]);
+        a.extend(args(&[
+            "--samples",
+            "2",
+            "--steps",
+            "2",
+            "--json",
+            "--seed",
+            "0",
+            "--device",
+            device,
+        ]));
+        let o = run("avdc-eval", &a);
+        let t = expect_code(&o, 0, &format!("eval on {device}"));
+        let j: serde_json::Value =
+            serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {t}"));
+        j["mse_mean"].as_f64().expect("mse_mean")
+    };
+    let (on_dev, on_cpu) = (eval(&dev), eval("cpu"));
+    assert!((0.0..=1.0).contains(&on_dev), "{on_dev}");
+    let tol = if on_gpu { 1e-3 * on_cpu.abs() } else { 0.0 };
+    assert!(
+        (on_dev - on_cpu).abs() <= tol,
+        "eval MSE on {dev} {on_dev} vs cpu {on_cpu}"
+    );
+
+    // The benchmark runs there (the training's shapes, so a GPU reuses its compiled kernels) and reports the
+    // device.
+    let mut a = args(&["bench", "--config"]);
+    a.push(p(&tiny_preset()));
+    a.extend(set_args(&model_sets));
+    a.extend(args(&[
+        "--batch",
+        "2",
+        "--steps",
+        "1",
+        "--sample-steps",
+        "2",
+        "--device",
+        &dev,
+    ]));
+    let o = run("avdc-train", &a);
+    let t = expect_code(&o, 0, "bench");
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON on stdout");
+    let reported = r["runs"][0][1]["device"].as_str().unwrap_or_default();
+    assert!(reported.starts_with(&format!("{dev}: ")), "{reported}: {t}");
+    assert!(t.contains(&format!("device {dev}: ")), "{t}");
+    assert_eq!(
+        r["runs"][0][1]["device_memory_mb"].is_number(),
+        on_gpu,
+        "device memory is reported on a GPU only: {t}"
+    );
+}
+
+/// A Vulkan device that cannot be opened is an error (exit 1) that names what to install, not a panic: here
+/// the loader is pointed at a driver manifest that does not exist, as on a machine without a Vulkan driver.
+/// A build without the vulkan feature says which feature to build with instead (exit 2, a usage error).
+#[test]
+fn a_vulkan_device_without_a_driver_is_an_error_naming_the_package() {
+    let mut a = args(&["bench", "--config"]);
+    a.push(p(&tiny_preset()));
+    a.extend(set_args(&small_sets()));
+    a.extend(args(&[
+        "--batch", "1", "--steps", "1", "--device", "vulkan",
+    ]));
+    let none = "/nonexistent/avdc-no-driver.json";
+    let o = cmd("avdc-train", &a)
+        .env("VK_ICD_FILENAMES", none)
+        .env("VK_DRIVER_FILES", none)
+        .output()
+        .unwrap();
+    let t = text(&o);
+    if t.contains("this build has no vulkan backend") {
+        expect_code(&o, 2, "vulkan in a build without it");
+        assert!(t.contains("--features vulkan"), "{t}");
+    } else {
+        expect_code(&o, 1, "vulkan without a driver");
+        assert!(
+            t.contains("device vulkan: ") && t.contains("mesa-vulkan-drivers"),
+            "{t}"
+        );
+        assert!(!t.contains("panicked"), "{t}");
+    }
+}
+
 /// `avdc-train describe --json` on the paper presets gives the paper's parameter counts.
 #[test]
 fn describe_cli_counts_paper_presets() {

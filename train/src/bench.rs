@@ -22,6 +22,9 @@ use crate::trainer::state;
 /// What the benchmark measured.
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct BenchReport {
+    /// The device and its adapter ([`crate::device::DeviceInfo`]); set by the caller, which opened it.
+    #[serde(default)]
+    pub device: String,
     /// Threads of the pool the benchmark ran in (`--threads`, `RAYON_NUM_THREADS`, or one per core).
     pub threads: usize,
     /// Replicas the training batch was split over ([`crate::parallel`]).
@@ -56,6 +59,10 @@ pub struct BenchReport {
     pub sample_others_cpu_s: f64,
     /// Process peak resident memory (VmHWM), MiB.
     pub peak_rss_mb: f64,
+    /// The most device memory burn's allocator held after any timed step or sample (reserved pages, the
+    /// figure a GPU's own tools show), MiB; `None` on a backend that does not report it (the CPU).
+    #[serde(default)]
+    pub device_memory_mb: Option<f64>,
     /// Bytes of one checkpoint (model + EMA + Adam).
     pub checkpoint_bytes: u64,
     /// Checkpoint save throughput (serialise + write + fsync + rename), MB/s.
@@ -171,6 +178,18 @@ pub fn bench(
     let mut phases: [Vec<f64>; 3] = Default::default();
     let mut cpu0 = 0.0;
     let mut busy0 = 0.0;
+    // A GPU runs the queued work later: every timed part ends by waiting for it (a no-op on the CPU).
+    let sync = || {
+        device
+            .sync()
+            .map_err(|e| TrainError::Backend(format!("device sync: {e:?}")))
+    };
+    let mut device_memory: Option<u64> = None;
+    let mut note_memory = || {
+        if let Some(u) = device.memory_pool_usage() {
+            device_memory = Some(device_memory.unwrap_or(0).max(u.bytes_reserved));
+        }
+    };
     for i in 0..=steps {
         let x = data([batch, 3 * f, h, w], &ad);
         let xc = data([batch, 3, h, w], &ad);
@@ -196,12 +215,16 @@ pub fn bench(
         )?;
         replicas = part.replicas;
         let grads = part.grads;
+        sync()?;
         let t1 = Instant::now();
         let (updated, _) = adam.clip_and_step(model, grads)?;
         model = updated;
+        sync()?;
         let t2 = Instant::now();
         let e = ema.get_or_insert_with(|| Ema::new(&model, cfg.train.ema.clone()));
         e.update(&model)?;
+        sync()?;
+        note_memory();
         if i > 0 {
             times.push(t0.elapsed().as_secs_f64());
             phases[0].push((t1 - t0).as_secs_f64());
@@ -249,6 +272,7 @@ pub fn bench(
         )?;
         let _ = out.out.into_data();
         sample_runs_s.push(t0.elapsed().as_secs_f64());
+        note_memory();
     }
     let sample_cpu_s = cpu_seconds() - cpu0;
     let sample_others_cpu_s = (machine_busy_seconds() - busy0 - sample_cpu_s).max(0.0);
@@ -291,7 +315,10 @@ pub fn bench(
         load_rate = bytes as f64 / 1e6 / t0.elapsed().as_secs_f64();
         std::fs::remove_dir_all(&dir).map_err(io)?;
     }
+    let device_memory_mb = device_memory.map(|b| b as f64 / (1024.0 * 1024.0));
     Ok(BenchReport {
+        device: String::new(),
+        device_memory_mb,
         threads: rayon::current_num_threads(),
         train_replicas: replicas,
         sample_replicas,
@@ -518,6 +545,23 @@ impl SeriesReport {
             self.sample_batch,
             self.rounds
         );
+        if let Some((_, first)) = self.runs.first() {
+            let memory = self
+                .runs
+                .iter()
+                .filter_map(|(_, r)| r.device_memory_mb)
+                .reduce(f64::max);
+            out.insert_str(
+                0,
+                &format!(
+                    "device {}{}\n",
+                    first.device,
+                    memory.map_or(String::new(), |m| format!(
+                        "; device memory held at most {m:.0} MiB"
+                    ))
+                ),
+            );
+        }
         for s in &self.summary {
             out += &format!(
                 "{:>7}  {:>12.3}  {:>10.2}  {:>9.2}  {:>8.2}  {:>8.3}  {:>5.2}  {:>8.2}  {:>13.1}\n",

@@ -33,6 +33,116 @@ pub enum DeviceError {
     /// An empty `--devices` list or entry.
     #[error("--devices {0:?}: an empty device name")]
     Empty(String),
+    /// A GPU device that this build has but this machine cannot open.
+    #[error("device {name}: {reason}. {remedy}")]
+    Unavailable {
+        /// The device asked for.
+        name: String,
+        /// What failed, as the graphics stack says it.
+        reason: String,
+        /// What to install or do, naming the package.
+        remedy: &'static str,
+    },
+}
+
+impl DeviceError {
+    /// Whether the error is in the device's name (a usage error) rather than in this machine.
+    pub fn is_usage(&self) -> bool {
+        !matches!(self, DeviceError::Unavailable { .. })
+    }
+}
+
+/// What a device turned out to be once opened, for the logs and the benchmark report:
+/// `vulkan: llvmpipe (LLVM 15.0.6, 256 bits), Cpu, driver llvmpipe (Mesa 22.3.6 (LLVM 15.0.6))`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DeviceInfo {
+    /// The name it was asked for (`vulkan:1`).
+    pub requested: String,
+    /// The adapter's own name, its kind and driver (the CPU backend: `burn flex, N threads`).
+    pub description: String,
+}
+
+impl std::fmt::Display for DeviceInfo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.requested, self.description)
+    }
+}
+
+/// Parses `name` and opens the device: a GPU is initialised here, so that a machine without a Vulkan
+/// loader or driver gets an error naming the package to install ([`DeviceError::Unavailable`]) instead of a
+/// panic deep inside the first tensor operation, and the adapter that was picked can be logged.
+pub fn open(name: &str) -> Result<(Device, DeviceInfo), DeviceError> {
+    let device = parse_device(name)?;
+    let requested = name.trim().to_ascii_lowercase();
+    let description = match device.as_dispatch() {
+        #[cfg(any(feature = "vulkan", feature = "wgpu"))]
+        burn::backend::DispatchDevice::Cube(burn::backend::cubecl::Device::Wgpu(wgpu_device)) => {
+            wgpu_open(&requested, wgpu_device)?
+        }
+        #[cfg(any(feature = "vulkan", feature = "wgpu", feature = "cuda"))]
+        dispatch @ burn::backend::DispatchDevice::Cube(_) => dispatch
+            .identity()
+            .map_or_else(|| "no adapter report".to_string(), |id| id.name),
+        _ => format!(
+            "burn flex CPU backend, {} threads",
+            rayon::current_num_threads()
+        ),
+    };
+    Ok((
+        device,
+        DeviceInfo {
+            requested,
+            description,
+        },
+    ))
+}
+
+/// [`open`] for each device of a `--devices` list (checked with [`check_device_list`]).
+pub fn open_list(names: &[String]) -> Result<Vec<(Device, DeviceInfo)>, DeviceError> {
+    check_device_list(names)?;
+    names.iter().map(|n| open(n)).collect()
+}
+
+/// Opens a wgpu device once per process (cubecl refuses to set one up twice) and describes its adapter.
+#[cfg(any(feature = "vulkan", feature = "wgpu"))]
+fn wgpu_open(name: &str, device: &burn::backend::WgpuDevice) -> Result<String, DeviceError> {
+    use burn::backend::wgpu::{RuntimeOptions, graphics::AutoGraphicsApi, try_init_setup};
+    use std::sync::Mutex;
+    static OPENED: Mutex<Vec<(burn::backend::WgpuDevice, String)>> = Mutex::new(Vec::new());
+    let mut opened = OPENED.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, description)) = opened.iter().find(|(d, _)| d == device) {
+        return Ok(description.clone());
+    }
+    let unavailable = |reason: String, remedy| DeviceError::Unavailable {
+        name: name.to_string(),
+        reason,
+        remedy,
+    };
+    // SAFETY: loads the system's Vulkan loader library only to see that it exists; nothing is called
+    // through it, and wgpu loads its own.
+    if let Err(e) = unsafe { ash::Entry::load() } {
+        return Err(unavailable(
+            format!("the Vulkan loader (libvulkan.so.1) cannot be loaded ({e})"),
+            "Install it: package libvulkan1 on Debian and Ubuntu (vulkan-loader on Fedora and Arch), \
+             then a Vulkan driver for the GPU",
+        ));
+    }
+    let setup = try_init_setup::<AutoGraphicsApi>(device, RuntimeOptions::default()).map_err(|e| {
+        unavailable(
+            format!("no usable Vulkan adapter ({e})"),
+            "Install a Vulkan driver (ICD): the GPU vendor's (NVIDIA: the driver's Vulkan ICD, package \
+             libnvidia-gl-* or nvidia-vulkan-icd), or mesa-vulkan-drivers for lavapipe, the CPU software \
+             device; `vulkaninfo --summary` (package vulkan-tools) lists what the loader finds. With several \
+             GPUs, vulkan:N picks the N-th discrete one",
+        )
+    })?;
+    let info = setup.adapter.get_info();
+    let description = format!(
+        "{} ({:?}, {:?}), driver {} ({})",
+        info.name, info.device_type, info.backend, info.driver, info.driver_info
+    );
+    opened.push((device.clone(), description.clone()));
+    Ok(description)
 }
 
 /// `name` split into its backend and GPU index (`vulkan:1` → `("vulkan", Some(1))`), lower-cased.
@@ -49,7 +159,8 @@ fn backend_and_index(name: &str) -> Result<(String, Option<usize>), DeviceError>
     }
 }
 
-/// Parses `--device` into a burn device (without autodiff; the trainer adds it).
+/// Parses `--device` into a burn device (without autodiff; the trainer adds it), without opening it
+/// (what the command-line parser checks; the tools then call [`open`]).
 pub fn parse_device(name: &str) -> Result<Device, DeviceError> {
     let (backend, index) = backend_and_index(name)?;
     let not_built = |backend| DeviceError::NotBuilt {

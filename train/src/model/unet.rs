@@ -113,7 +113,14 @@ impl Trace {
         t: &Tensor<D>,
     ) {
         if let Some(trace) = trace {
-            trace.tensors.insert(name.to_string(), t.to_data());
+            // Copied out of the read's buffer at once: on burn's wgpu backend a `TensorData` that is kept
+            // while later reads run can come to hold another tensor's values (docs/gpu.md).
+            let data = t.to_data();
+            let values = data.try_to_vec::<f32>().unwrap_or_default();
+            trace.tensors.insert(
+                name.to_string(),
+                TensorData::new(values, data.shape().clone()),
+            );
         }
     }
 }

@@ -18,12 +18,11 @@ use crate::diffusion_fixtures;
 use crate::unet_fixture;
 
 use avdc_train::diffusion::{GaussianDiffusion, StoredNoise};
-use burn::tensor::Device;
 use diffusion_fixtures::{Fixture, assert_close, vals};
 
 #[test]
 fn golden_unet_ddim_sample() {
-    let dev = Device::flex();
+    let dev = crate::test_device::device();
     let fx = Fixture::open("unet-tiny/ddim_sample.safetensors");
     let meta = unet_fixture::meta();
     let s = meta["ddim"]["S"].as_u64().expect("ddim.S") as usize;

@@ -118,17 +118,17 @@ fn assert_close(name: &str, shape: &[usize], got: &[f32], want: &HostTensor) {
     }
     eprintln!("{name}: max abs error {worst:.2e} (max |want| {scale:.3})");
     assert!(
-        worst <= 1e-4 * scale,
+        worst <= crate::test_device::tol(1e-4) * scale,
         "{name}: max abs error {worst:e} at {at} (got {}, want {}), tolerance {:e}",
         got[at],
         want.data[at],
-        1e-4 * scale
+        crate::test_device::tol(1e-4) * scale
     );
 }
 
 #[test]
 fn golden_unet_forward_output_and_intermediates() {
-    let device = Device::flex();
+    let device = crate::test_device::device();
     let (_, model) = loaded_model(&device);
     let inp = inputs(&device);
     let mut trace = Trace::default();
@@ -193,7 +193,7 @@ fn golden_unet_forward_output_and_intermediates() {
         let abs_sum: f64 = got.iter().map(|&x| f64::from(x).abs()).sum();
         let want_sum = s["sum"].as_f64().expect("sum");
         let want_abs = s["abs_sum"].as_f64().expect("abs_sum");
-        let tol = 1e-4 * want_abs;
+        let tol = f64::from(crate::test_device::tol(1e-4)) * want_abs;
         assert!(
             (sum - want_sum).abs() <= tol,
             "{name}: sum {sum} vs {want_sum}"
@@ -219,7 +219,7 @@ fn golden_unet_forward_output_and_intermediates() {
 #[test]
 fn golden_unet_forward_net_input_matches_the_split_call() {
     // UnetMW.forward takes cat([x_t, x_cond], 1); both entry points must give the stored output.
-    let device = Device::flex();
+    let device = crate::test_device::device();
     let (_, model) = loaded_model(&device);
     let inp = inputs(&device);
     let v = model
@@ -267,7 +267,7 @@ fn golden_unet_param_names_and_shapes_match_the_state_dict() {
 
 #[test]
 fn golden_unet_export_and_safetensors_round_trip_are_exact() {
-    let device = Device::flex();
+    let device = crate::test_device::device();
     let (cfg, model) = loaded_model(&device);
     let stored = read_f32("weights.safetensors");
     let exported = model.export_tensors().expect("export");

@@ -24,7 +24,6 @@ use std::collections::BTreeMap;
 use avdc_train::diffusion::{GaussianDiffusion, apply_cfg_drop};
 use avdc_train::model::HostTensor;
 use avdc_train::optim::{Adam, backward, clip_grad_norm, named_grads};
-use burn::tensor::Device;
 use diffusion_fixtures::{Fixture, assert_close, assert_rel, vals};
 
 /// Max abs error ≤ 1e-4·max|want| (the README's grad tolerance).
@@ -37,8 +36,9 @@ fn assert_grad(name: &str, got: &HostTensor, want: &[f32], want_shape: &[usize])
         err / scale
     );
     assert!(
-        err <= 1e-4 * scale,
-        "{name}: max abs err {err:e} > 1e-4 · {scale:e}"
+        err <= crate::test_device::tol(1e-4) * scale,
+        "{name}: max abs err {err:e} > {:e} · {scale:e}",
+        crate::test_device::tol(1e-4)
     );
 }
 
@@ -63,7 +63,7 @@ fn assert_adam_params(
         let e = (got[i] - want[i]).abs();
         if grad_ref[i].abs() >= 1e-6 {
             assert!(
-                e <= 1e-6,
+                e <= crate::test_device::tol(1e-6),
                 "{key}[{i}]: got {}, want {} (|g| = {:e})",
                 got[i],
                 want[i],
@@ -100,7 +100,7 @@ fn strip(map: BTreeMap<String, HostTensor>) -> BTreeMap<String, HostTensor> {
 
 #[test]
 fn golden_unet_train_step() {
-    let dev = Device::flex().autodiff();
+    let dev = crate::test_device::device().autodiff();
     let fx = Fixture::open("unet-tiny/train_step.safetensors");
     let meta = unet_fixture::meta();
     let grad_names: Vec<String> = meta["grad_names"]
@@ -241,7 +241,7 @@ fn golden_unet_adam_step_on_stored_grads() {
     use burn::module::Param;
     use burn::optim::GradientsParams;
     use burn::tensor::{Tensor, TensorData};
-    let dev = Device::flex().autodiff();
+    let dev = crate::test_device::device().autodiff();
     let fx = Fixture::open("unet-tiny/train_step.safetensors");
     let w = Fixture::open("unet-tiny/weights.safetensors");
     let meta = unet_fixture::meta();

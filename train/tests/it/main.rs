@@ -11,6 +11,7 @@ mod golden_unet_ddim;
 mod golden_unet_forward;
 mod golden_unet_train_step;
 mod run_config;
+mod test_device;
 mod threads;
 mod unet_fixture;
 mod unet_presets;

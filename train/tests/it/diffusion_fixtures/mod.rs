@@ -176,6 +176,7 @@ pub fn max_abs(what: &str, got: &[f32], want: &[f32]) -> f32 {
 /// Asserts max |got − want| ≤ atol and returns the maximum.
 pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32) -> f32 {
     let m = max_abs(what, got, want);
+    let atol = crate::test_device::tol(atol);
     assert!(m <= atol, "{what}: max abs diff {m:e} > {atol:e}");
     eprintln!("{what}: max abs diff {m:e} (tol {atol:e})");
     m
@@ -184,6 +185,7 @@ pub fn assert_close(what: &str, got: &[f32], want: &[f32], atol: f32) -> f32 {
 /// Asserts |got − want| ≤ rtol·|want| elementwise (and exact zeros stay zero-ish).
 pub fn assert_rel(what: &str, got: &[f32], want: &[f32], rtol: f32) -> f32 {
     assert_eq!(got.len(), want.len(), "{what}: length");
+    let rtol = crate::test_device::tol(rtol);
     let mut worst = 0.0f32;
     for (i, (a, b)) in got.iter().zip(want).enumerate() {
         let err = (a - b).abs();
@@ -201,8 +203,9 @@ pub fn assert_rel(what: &str, got: &[f32], want: &[f32], rtol: f32) -> f32 {
     worst
 }
 
+/// The test device ([`crate::test_device`]).
 pub fn device() -> Device {
-    Device::flex()
+    crate::test_device::device()
 }
 
 /// A JSON fixture (`meta.json`, `ddim_pairs.json`, …), failing with its path.
