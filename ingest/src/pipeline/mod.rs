@@ -495,10 +495,12 @@ fn prepare_out(cfg: &IngestConfig) -> Result<(File, OutState, bool), IngestError
         .flatten()
         .map(|e| e.file_name().to_string_lossy().into_owned())
         .collect();
+    // The finishing step writes `stats.json` and the card before `manifest.json`, the completion mark: a run
+    // killed between them left those two, which the resumed run's finish writes again.
     let ours = |n: &str| {
         n.ends_with(SHARD_SUFFIX)
             || n.ends_with(TMP_SUFFIX)
-            || n == PROGRESS_FILE
+            || [PROGRESS_FILE, STATS_FILE, CARD_FILE].contains(&n)
             || n.ends_with(".tmp")
     };
     let leftovers: Vec<&String> = names.iter().filter(|n| n.as_str() != LOCK_FILE).collect();
