@@ -3,7 +3,9 @@
 # avdc-train's test binary (the golden parity tests) with the vulkan feature, stripped, and the Vulkan loader
 # package for a machine that lacks one. Prints the kit's size and the paths to carry beside the working tree.
 #
-#   scripts/gpu-kit.sh [release|dev]     (default release; dev reuses the test build's folder)
+#   scripts/gpu-kit.sh [release|dev]
+# release (default): optimised binaries, for timings. dev: the binaries of CI's test build, no extra build (its
+# avdc-train has the fault-injection test hooks compiled in, which only AVDC_FAULT_* variables arm).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 profile="${1:-release}"
@@ -16,7 +18,9 @@ esac
 # The same features as CI's test build, so that a dev kit reuses that build.
 features="avdc-ingest/ffmpeg,avdc-train/vulkan"
 rm -rf "$kit" && mkdir -p "$kit"
-cargo build "${flag[@]}" --workspace --features "$features" --bin avdc-train
+if [ "$profile" = release ]; then
+  cargo build --release --workspace --features "$features" --bin avdc-train
+fi
 tests_json="$(cargo test "${flag[@]}" --workspace --features "$features" --test it --no-run \
   --message-format=json)"
 test_bin="$(printf '%s\n' "$tests_json" | python3 -c '
