@@ -105,8 +105,9 @@ bench() {
   alloc=$(field device_memory_mb "$work/bench.json")
   awk -v p="$preset" -v b="$batch" -v s="$step" -v sb="$sbatch" -v ss="$ssteps" -v d="$sample" \
     -v m="$(cat "$work/mem")" -v a="${alloc:--}" 'BEGIN {
-      printf "%-10s %5d %12.4f %10.2f %8s %10.3f %12.4f %9s %9.0f\n", p, b, s, b / s,
-        sb "x" ss, d, d / ss, m, a }'
+      al = (a == "-" ? "-" : sprintf("%.0f", a))
+      printf "%-10s %5d %12.4f %10.2f %8s %10.3f %12.4f %9s %9s\n", p, b, s, b / s,
+        sb "x" ss, d, d / ss, m, al }'
 }
 
 say "benchmarks on $DEVICE"

@@ -38,7 +38,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../testdata/golden"));
     let tok = golden.join("clip-tokenizer/tokenizer.json");
-    let device = Device::default();
+    let device = Device::flex();
     let t0 = Instant::now();
     let cfg = ClipTextConfig::vit_base_patch32();
     let params = cfg.num_params();

@@ -19,7 +19,7 @@ fn clip(seed: u64) -> FrozenTextEncoder {
         cfg,
         seed,
         &fixture("clip-tokenizer/tokenizer.json"),
-        &Device::default(),
+        &Device::flex(),
     )
     .unwrap()
 }
@@ -153,7 +153,7 @@ fn cache_roundtrip_matches_batch_longest_encoding() {
         "cached (pad-77, sliced) vs batch-longest max abs diff {d}"
     );
     assert_eq!(
-        dims(&got.to_tensor(&Device::default())),
+        dims(&got.to_tensor(&Device::flex())),
         vec![5, got.seq_len, 32]
     );
     // A second call is served from memory.
@@ -234,7 +234,7 @@ fn t5_random_encoder_through_the_cache() {
         9,
         &fixture("t5-tiny/tokenizer.json"),
         TokenizerOptions::t5(),
-        &Device::default(),
+        &Device::flex(),
     )
     .unwrap();
     assert!(enc.identity().provenance.contains("(NOT pretrained T5)"));

@@ -12,7 +12,7 @@ const TOL: f32 = 1e-4;
 
 fn model(cfg: ClipTextConfig) -> ClipTextModel {
     let mut src = SafetensorsSource::open(&fixture("clip-tiny/weights.safetensors")).unwrap();
-    ClipTextModel::from_source(cfg, &mut src, &Device::default()).unwrap()
+    ClipTextModel::from_source(cfg, &mut src, &Device::flex()).unwrap()
 }
 
 fn config() -> ClipTextConfig {
@@ -254,7 +254,7 @@ fn golden_clip_missing_and_misshaped_weights_are_named() {
     let path = dir.path().join("missing.safetensors");
     safetensors::serialize_to_file(kept, None, &path).unwrap();
     let mut src = SafetensorsSource::open(&path).unwrap();
-    match ClipTextModel::from_source(config(), &mut src, &Device::default()) {
+    match ClipTextModel::from_source(config(), &mut src, &Device::flex()) {
         Err(TextError::MissingTensor { name, .. }) => assert_eq!(name, dropped),
         other => panic!("expected MissingTensor, got {other:?}"),
     }
@@ -265,7 +265,7 @@ fn golden_clip_missing_and_misshaped_weights_are_named() {
         hidden_size: 2 * cfg.hidden_size,
         ..config()
     };
-    match ClipTextModel::from_source(wide, &mut src, &Device::default()) {
+    match ClipTextModel::from_source(wide, &mut src, &Device::flex()) {
         Err(TextError::TensorShape {
             name,
             expected,

@@ -16,7 +16,7 @@ fn config() -> T5Config {
 
 fn model() -> T5EncoderModel {
     let mut src = SafetensorsSource::open(&fixture("t5-tiny/weights.safetensors")).unwrap();
-    T5EncoderModel::from_source(config(), &mut src, &Device::default()).unwrap()
+    T5EncoderModel::from_source(config(), &mut src, &Device::flex()).unwrap()
 }
 
 fn inputs() -> TokenBatch {
@@ -241,7 +241,7 @@ fn golden_t5_end_to_end_from_text() {
         &fixture("t5-tiny/config.json"),
         &fixture("t5-tiny/tokenizer.json"),
         TokenizerOptions::t5(),
-        &Device::default(),
+        &Device::flex(),
     )
     .unwrap();
     let id = enc.identity();
@@ -286,7 +286,7 @@ fn golden_t5_tokenizer_larger_than_the_model_is_refused() {
         &fixture("t5-tiny/config.json"),
         &fixture("clip-tokenizer/tokenizer.json"),
         TokenizerOptions::clip(),
-        &Device::default(),
+        &Device::flex(),
     )
     .unwrap_err();
     assert!(

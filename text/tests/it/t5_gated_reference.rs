@@ -146,7 +146,7 @@ fn t5_v1_1_gated_gelu_matches_a_direct_transcription() {
         inner: RandomSource::new(21),
         params: HashMap::new(),
     };
-    let model = T5EncoderModel::from_source(cfg.clone(), &mut src, &Device::default()).unwrap();
+    let model = T5EncoderModel::from_source(cfg.clone(), &mut src, &Device::flex()).unwrap();
     // Two rows of 40 tokens (offsets up to ±39 reach the log and saturated buckets); the second is half padding.
     let l = 40;
     let ids: Vec<Vec<u32>> = vec![
