@@ -24,11 +24,16 @@ pub struct DeviceFlag {
 }
 
 impl DeviceFlag {
-    /// The device, opened (the name was checked when the arguments were parsed); logs which adapter it is.
-    pub fn device(&self) -> anyhow::Result<Device> {
+    /// The device, opened (the name was checked when the arguments were parsed), and what it is; logged.
+    pub fn open(&self) -> anyhow::Result<(Device, avdc_train::device::DeviceInfo)> {
         let (device, info) = avdc_train::device::open(&self.device)?;
         eprintln!("device {info}");
-        Ok(device)
+        Ok((device, info))
+    }
+
+    /// [`Self::open`]'s device.
+    pub fn device(&self) -> anyhow::Result<Device> {
+        Ok(self.open()?.0)
     }
 }
 

@@ -218,8 +218,7 @@ fn run_bench(b: &BenchArgs) -> anyhow::Result<i32> {
     } else {
         b.threads.clone()
     };
-    let (device, info) = avdc_train::device::open(&b.device.device)?;
-    eprintln!("device {info}");
+    let (device, info) = b.device.open()?;
     if b.ops {
         let r = bench::ops_series(&cfg, b.batch, &threads, b.rounds, &device)?;
         eprint!("{}", r.table());

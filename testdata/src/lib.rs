@@ -64,3 +64,18 @@ fn existing(p: PathBuf, var: &str) -> PathBuf {
     );
     p
 }
+
+/// The device the device-aware tests run on, as `--device` names it: `$AVDC_TEST_DEVICE` lower-cased, `cpu`
+/// when unset or empty (CI's software-Vulkan stage sets `vulkan`).
+pub fn test_device() -> String {
+    std::env::var("AVDC_TEST_DEVICE")
+        .ok()
+        .map(|s| s.trim().to_ascii_lowercase())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "cpu".into())
+}
+
+/// Whether [`test_device`] is a GPU (anything but the CPU backend).
+pub fn test_device_is_gpu() -> bool {
+    !matches!(test_device().as_str(), "cpu" | "flex")
+}

@@ -661,16 +661,6 @@ fn two_devices_train_like_one_and_a_run_resumes_on_any_device_count() {
     }
 }
 
-/// The device the device-move test trains and evaluates on: `AVDC_TEST_DEVICE` (as the golden tests of
-/// avdc-train read it; CI's software-Vulkan stage sets `vulkan`), the CPU when unset.
-fn test_device() -> String {
-    std::env::var("AVDC_TEST_DEVICE")
-        .ok()
-        .map(|s| s.trim().to_ascii_lowercase())
-        .filter(|s| !s.is_empty())
-        .unwrap_or_else(|| "cpu".into())
-}
-
 /// A run moves between devices and continues: 2 steps on the test device, 2 more resumed on the CPU, then
 /// evaluated and benchmarked on the test device. Checkpoints hold the weights as host f32 tensors, and every
 /// random draw of a step comes from the run's host RNG, so the moved run follows a CPU-only run: exactly when
@@ -682,8 +672,9 @@ fn test_device() -> String {
 /// CI's software Vulkan device, one to two seconds to compile, and a third level adds its own set.
 #[test]
 fn a_run_moves_between_devices_and_continues() {
-    let dev = test_device();
-    let on_gpu = !matches!(dev.as_str(), "cpu" | "flex");
+    // The device of the golden tests of avdc-train: `AVDC_TEST_DEVICE`, the CPU when unset.
+    let dev = avdc_testdata::test_device();
+    let on_gpu = avdc_testdata::test_device_is_gpu();
     let tmp = tempfile::tempdir().unwrap();
     let mut model_sets = small_sets();
     model_sets.extend([

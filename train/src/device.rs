@@ -231,12 +231,6 @@ pub fn check_device_list(names: &[String]) -> Result<(), DeviceError> {
     Ok(())
 }
 
-/// Parses a `--devices` list (checked with [`check_device_list`]).
-pub fn parse_device_list(names: &[String]) -> Result<Vec<Device>, DeviceError> {
-    check_device_list(names)?;
-    names.iter().map(|n| parse_device(n)).collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -270,6 +264,6 @@ mod tests {
             check_device_list(&list("cpu,")),
             Err(DeviceError::Empty(_))
         ));
-        assert_eq!(parse_device_list(&list("cpu,cpu")).unwrap().len(), 2);
+        assert_eq!(open_list(&list("cpu,cpu")).unwrap().len(), 2);
     }
 }

@@ -116,7 +116,7 @@ impl Trace {
             // Copied out of the read's buffer at once: on burn's wgpu backend a `TensorData` that is kept
             // while later reads run can come to hold another tensor's values (docs/gpu.md).
             let data = t.to_data();
-            let values = data.try_to_vec::<f32>().unwrap_or_default();
+            let values = data.try_to_vec::<f32>().expect("the model computes in f32");
             trace.tensors.insert(
                 name.to_string(),
                 TensorData::new(values, data.shape().clone()),

@@ -22,29 +22,21 @@ use burn::tensor::Device;
 /// Factor on every absolute or relative tolerance when the test device is a GPU.
 pub const GPU_SLACK: f32 = 1.0;
 
-fn name() -> Option<String> {
-    std::env::var("AVDC_TEST_DEVICE")
-        .ok()
-        .map(|s| s.trim().to_ascii_lowercase())
-        .filter(|s| !s.is_empty())
-}
-
 /// The test device (the flex CPU backend unless `AVDC_TEST_DEVICE` says otherwise).
 pub fn device() -> Device {
-    match name() {
-        None => Device::flex(),
-        Some(name) => {
-            let (device, info) = avdc_train::device::open(&name)
-                .unwrap_or_else(|e| panic!("AVDC_TEST_DEVICE={name}: {e}"));
-            eprintln!("test device {info}");
-            device
-        }
+    if !is_gpu() {
+        return Device::flex();
     }
+    let name = avdc_testdata::test_device();
+    let (device, info) =
+        avdc_train::device::open(&name).unwrap_or_else(|e| panic!("AVDC_TEST_DEVICE={name}: {e}"));
+    eprintln!("test device {info}");
+    device
 }
 
 /// Whether the test device is a GPU (anything but the CPU backend).
 pub fn is_gpu() -> bool {
-    name().is_some_and(|n| !matches!(n.as_str(), "cpu" | "flex"))
+    avdc_testdata::test_device_is_gpu()
 }
 
 /// The CPU tolerance `cpu`, widened by [`GPU_SLACK`] on a GPU.
