@@ -5,7 +5,8 @@
 #   2. the golden parity tests of avdc-train (UNet forward, train step, DDIM, EMA, Adam) on that device;
 #   3. for each preset: a training step at batch 1 and at the largest of BIG_BATCHES that runs, and DDIM-10 at
 #      batch 1, as seconds, samples/s, the time per UNet forward, and peak GPU memory (nvidia-smi, where there).
-# Every part is time-boxed so the whole check ends within BUDGET seconds.
+# Every part is time-boxed so the whole check ends within BUDGET seconds. Exit 0 when the golden tests passed
+# and every row ran, 1 otherwise (a row that failed or ran out of time says so).
 #
 #   scripts/gpu-check.sh                          # the full check, on the first Vulkan device
 #   PRESETS=tiny-cpu BIG_BATCHES="2" scripts/gpu-check.sh   # a quick one (lavapipe)
@@ -56,7 +57,7 @@ if [ -z "${VK_ICD_FILENAMES:-}" ] && ! printf '%s' "$icds" | grep -qi nvidia && 
     echo "wrote an ICD manifest for $lib"
   fi
 fi
-echo "ICD manifests: ${VK_ICD_FILENAMES:-${icds:-none found}}"
+echo "ICD manifests: $(printf '%s' "${VK_ICD_FILENAMES:-${icds:-none found}}" | tr '\n' ' ')"
 command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader
 command -v vulkaninfo >/dev/null && vulkaninfo --summary 2>/dev/null | grep -E 'deviceName|driverName|driverInfo|apiVersion'
 echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), $(nproc) cores"
@@ -72,8 +73,9 @@ echo "golden tests: exit $golden"
 peak_mem() {
   if ! command -v nvidia-smi >/dev/null; then
     "$@"
+    local rc=$?
     echo "-" >"$work/mem"
-    return
+    return $rc
   fi
   nvidia-smi --query-gpu=memory.used --format=csv,noheader,nounits -lms 200 >"$work/mem.log" 2>/dev/null &
   local poll=$!
@@ -103,6 +105,7 @@ bench() {
   step=$(field train_step_median_s "$work/bench.json")
   sample=$(field sample_s "$work/bench.json")
   alloc=$(field device_memory_mb "$work/bench.json")
+  [ -n "$step" ] && [ -n "$sample" ] || { echo "$preset batch $batch: no timings in the bench's JSON"; return 1; }
   awk -v p="$preset" -v b="$batch" -v s="$step" -v sb="$sbatch" -v ss="$ssteps" -v d="$sample" \
     -v m="$(cat "$work/mem")" -v a="${alloc:--}" 'BEGIN {
       al = (a == "-" ? "-" : sprintf("%.0f", a))
@@ -113,16 +116,19 @@ bench() {
 say "benchmarks on $DEVICE"
 printf '%-10s %5s %12s %10s %8s %10s %12s %9s %9s\n' preset batch "step s" samples/s "DDIM bxS" "DDIM s" \
   "s/forward" "GPU MiB" "alloc MiB"
-first=1
+first=1 failed=0
 for preset in $PRESETS; do
-  bench "$preset" 1 1 10
+  bench "$preset" 1 1 10 || failed=$((failed + 1))
   if [ $first = 1 ]; then grep -m1 '^device ' "$work/bench.err"; first=0; fi
+  big=0
   for b in $BIG_BATCHES; do
-    bench "$preset" "$b" 1 1 && break
+    bench "$preset" "$b" 1 1 && { big=1; break; }
   done
+  [ $big = 1 ] || failed=$((failed + 1))
 done
 echo "(step s: median training step; DDIM bxS: sample batch x DDIM steps; s/forward: DDIM s / steps, one UNet"
 echo " forward at guidance 0; GPU MiB: nvidia-smi peak; alloc MiB: what burn's allocator held)"
 rm -rf "$work"
-say "done"
-exit "$golden"
+say "done: golden tests exit $golden, $failed bench rows missing"
+# 1 when a golden test failed or a row is missing (a failed or timed-out run: the row says which).
+[ "$golden" = 0 ] && [ "$failed" = 0 ]
