@@ -645,8 +645,9 @@ impl OpsReport {
 }
 
 /// Times the parts of a training step — the UNet forward, forward + backward with the whole batch on every
-/// thread (no replicas), the clipped Adam step, and the fused kernels at the preset's top-level shape —
-/// at each of `threads`, `repeats` calls each (after one warm-up), interleaving the thread counts.
+/// thread (no replicas), the clipped Adam step, the fused kernels at the preset's top-level shape and the
+/// spatial conv at its deepest level — at each of `threads`, `repeats` calls each (after one warm-up),
+/// interleaving the thread counts.
 ///
 /// Why: the whole-step figures of [`series`] show whether more threads pay; these show which operation
 /// stops scaling, at a thread count a two-core CI machine cannot show (a 16-core machine's `--threads
@@ -709,6 +710,22 @@ pub fn ops_series(
         p: h * w,
         kt: 3,
     };
+    // The deepest level's conv: many channels on a small image, one column block (gemm's own split).
+    let deep_c = m.level_channels().last().copied().unwrap_or(c);
+    let down = 1usize << m.channel_mult.len().saturating_sub(1);
+    let deep = SpatialShape {
+        ci: deep_c,
+        co: deep_c,
+        h: h / down,
+        w: w / down,
+        ..spatial
+    };
+    let (deep_x, deep_w, deep_b) = (
+        host(deep.x_len(), 7),
+        host(deep_c * deep_c * 9, 8),
+        host(deep_c, 9),
+    );
+    let deep_dy = host(deep.out_len(), 10);
     let gn = NormShape {
         n: batch,
         c,
@@ -745,6 +762,14 @@ pub fn ops_series(
         format!("temporal conv k3 fwd {c} {f}x{h}x{w}"),
         format!("temporal conv k3 bwd {c} {f}x{h}x{w}"),
         format!("group norm fwd + bwd {c}/32 {f}x{h}x{w}"),
+        format!(
+            "spatial conv 3x3 fwd {deep_c}->{deep_c} {f}x{}x{}",
+            deep.h, deep.w
+        ),
+        format!(
+            "spatial conv 3x3 bwd {deep_c}->{deep_c} {f}x{}x{}",
+            deep.h, deep.w
+        ),
     ];
     let mut times = vec![vec![Vec::<f64>::new(); threads.len()]; names.len()];
     let mut err = None;
@@ -831,6 +856,14 @@ pub fn ops_series(
                 time(7, &mut || {
                     let (y, mean, rstd) = norm::forward(&gn, &sx, &gw, &gb, 1e-5);
                     let _ = norm::backward(&gn, &sx, &gw, &mean, &rstd, &y);
+                    Ok(())
+                });
+                time(8, &mut || {
+                    let _ = cpu::spatial_forward(&deep, &deep_x, &deep_w, &deep_b);
+                    Ok(())
+                });
+                time(9, &mut || {
+                    let _ = cpu::spatial_backward(&deep, &deep_x, &deep_w, &deep_dy, true);
                     Ok(())
                 });
             });

@@ -328,19 +328,57 @@ fn item_parallel(items: usize) -> bool {
 
 /// im2col of the output rows `g0..g1` of batch item `xb [Ci, F, H, W]` into
 /// `cols [Ci·k·k, (g1 − g0)·Wo]`.
-fn im2col_block(sh: &SpatialShape, xb: &[f32], (g0, g1): (usize, usize), cols: &mut [f32]) {
+fn im2col_block(sh: &SpatialShape, xb: &[f32], g: (usize, usize), cols: &mut [f32]) {
+    im2col_channels(sh, xb, g, cols, 0..sh.ci);
+}
+
+/// [`im2col_block`] split by input channel across the pool's threads (each channel's rows of `cols` are
+/// written by one thread, with the same copies, so the matrix is the same): for a conv whose column blocks
+/// run one after another because there are fewer than the threads (many channels on a small image), whose
+/// im2col would otherwise run on one thread while the others wait for gemm.
+fn im2col_block_split(sh: &SpatialShape, xb: &[f32], g: (usize, usize), cols: &mut [f32]) {
+    use rayon::prelude::*;
+    let per = sh.k * sh.k * (g.1 - g.0) * sh.wo();
+    match channel_split(sh.ci, per) {
+        Some(chunk) => cols[..sh.ci * per]
+            .par_chunks_mut(chunk * per)
+            .enumerate()
+            .for_each(|(j, c)| {
+                let c0 = j * chunk;
+                im2col_channels(sh, xb, g, c, c0..c0 + c.len() / per);
+            }),
+        None => im2col_block(sh, xb, g, cols),
+    }
+}
+
+/// Channels per thread for [`im2col_block_split`] and [`col2im_block_split`], or `None` to stay on this
+/// thread (one thread, one channel, or too little to copy for a fork to pay).
+fn channel_split(channels: usize, per_channel: usize) -> Option<usize> {
+    let t = rayon::current_num_threads();
+    (t > 1 && channels > 1 && channels * per_channel >= 1 << 17).then(|| channels.div_ceil(4 * t))
+}
+
+/// The rows of `chans` of [`im2col_block`]: `cols` holds those channels' `k·k` rows each, from the first.
+fn im2col_channels(
+    sh: &SpatialShape,
+    xb: &[f32],
+    (g0, g1): (usize, usize),
+    cols: &mut [f32],
+    chans: std::ops::Range<usize>,
+) {
     let (k, s, p) = (sh.k, sh.s, sh.pad());
     let (ho, wo) = (sh.ho(), sh.wo());
     let nb = (g1 - g0) * wo;
     if nb == 0 {
         return;
     }
-    for ci in 0..sh.ci {
+    let c_first = chans.start;
+    for ci in chans {
         for dy in 0..k {
             let (ylo, yhi) = valid_range(ho, sh.h, s, dy, p);
             for dx in 0..k {
                 let (xlo, xhi) = valid_range(wo, sh.w, s, dx, p);
-                let row = &mut cols[((ci * k + dy) * k + dx) * nb..][..nb];
+                let row = &mut cols[(((ci - c_first) * k + dy) * k + dx) * nb..][..nb];
                 for f in g0 / ho..=(g1 - 1) / ho {
                     // Output rows a..b of frame f fall inside the block.
                     let (a, b) = (g0.max(f * ho) - f * ho, g1.min((f + 1) * ho) - f * ho);
@@ -432,22 +470,55 @@ fn shifted_rows(
 }
 
 /// Adjoint of [`im2col_block`]: `dxb [Ci, F, H, W] += col2im(dcols)` for the output rows `g0..g1`.
-fn col2im_block(sh: &SpatialShape, dcols: &[f32], (g0, g1): (usize, usize), dxb: &mut [f32]) {
+fn col2im_block(sh: &SpatialShape, dcols: &[f32], g: (usize, usize), dxb: &mut [f32]) {
+    col2im_channels(sh, dcols, g, dxb, 0..sh.ci);
+}
+
+/// [`col2im_block`] split by input channel across the pool's threads: channel `ci`'s rows of `dcols` add
+/// only into channel `ci` of `dxb`, in the same order as on one thread, so the sums are the same bits.
+fn col2im_block_split(sh: &SpatialShape, dcols: &[f32], g: (usize, usize), dxb: &mut [f32]) {
+    use rayon::prelude::*;
+    let per = sh.k * sh.k * (g.1 - g.0) * sh.wo();
+    let plane = sh.f * sh.h * sh.w;
+    match channel_split(sh.ci, per) {
+        Some(chunk) => dxb[..sh.ci * plane]
+            .par_chunks_mut(chunk * plane)
+            .enumerate()
+            .for_each(|(j, d)| {
+                let c0 = j * chunk;
+                let c1 = c0 + d.len() / plane;
+                col2im_channels(sh, &dcols[c0 * per..c1 * per], g, d, c0..c1);
+            }),
+        None => col2im_block(sh, dcols, g, dxb),
+    }
+}
+
+/// The channels `chans` of [`col2im_block`]: `dcols` holds their `k·k` rows each and `dxb` their planes,
+/// both from the first of them.
+fn col2im_channels(
+    sh: &SpatialShape,
+    dcols: &[f32],
+    (g0, g1): (usize, usize),
+    dxb: &mut [f32],
+    chans: std::ops::Range<usize>,
+) {
     let (k, s, p) = (sh.k, sh.s, sh.pad());
     let (ho, wo) = (sh.ho(), sh.wo());
     let nb = (g1 - g0) * wo;
     if nb == 0 {
         return;
     }
-    for ci in 0..sh.ci {
+    let c_first = chans.start;
+    for ci in chans {
+        let cl = ci - c_first;
         for dy in 0..k {
             let (ylo, yhi) = valid_range(ho, sh.h, s, dy, p);
             for dx in 0..k {
                 let (xlo, xhi) = valid_range(wo, sh.w, s, dx, p);
-                let row = &dcols[((ci * k + dy) * k + dx) * nb..][..nb];
+                let row = &dcols[((cl * k + dy) * k + dx) * nb..][..nb];
                 for f in g0 / ho..=(g1 - 1) / ho {
                     let (a, b) = (g0.max(f * ho) - f * ho, g1.min((f + 1) * ho) - f * ho);
-                    let plane = &mut dxb[(ci * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
+                    let plane = &mut dxb[(cl * sh.f + f) * sh.h * sh.w..][..sh.h * sh.w];
                     for oy in a.max(ylo)..b.min(yhi) {
                         let iy = oy * s + dy - p;
                         let irow = &mut plane[iy * sh.w..][..sh.w];
@@ -631,7 +702,7 @@ pub fn spatial_forward_with(
                     cs: 1,
                 }
             } else {
-                im2col_block(sh, xb, (g0, g1), &mut cols[..rows * nb]);
+                im2col_block_split(sh, xb, (g0, g1), &mut cols[..rows * nb]);
                 Mat {
                     ptr: cols.as_ptr(),
                     rs: nb as isize,
@@ -797,7 +868,7 @@ pub fn spatial_backward_with(
         for &(g0, g1) in &block_list {
             let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
             let lhs = if im2 {
-                im2col_block(sh, xb, (g0, g1), &mut cols[..rows * nb]);
+                im2col_block_split(sh, xb, (g0, g1), &mut cols[..rows * nb]);
                 Mat {
                     ptr: cols.as_ptr(),
                     rs: nb as isize,
@@ -822,7 +893,7 @@ pub fn spatial_backward_with(
             let kk = dsh.rows();
             for &(g0, g1) in dblocks.iter() {
                 let (c0, nb) = (g0 * dsh.wo(), (g1 - g0) * dsh.wo());
-                im2col_block(dsh, dyb, (g0, g1), &mut dycols[..kk * nb]);
+                im2col_block_split(dsh, dyb, (g0, g1), &mut dycols[..kk * nb]);
                 // SAFETY: `dxb` is this batch item's gradient; `dycols` holds the block.
                 unsafe { dx_block(dsh, wf, dycols, dxb.as_mut_ptr(), (c0, nb), false) };
             }
@@ -855,18 +926,11 @@ pub fn spatial_backward_with(
                 );
             }
             if im2 {
-                col2im_block(sh, &dcols[..rows * nb], (g0, g1), dxb);
+                col2im_block_split(sh, &dcols[..rows * nb], (g0, g1), dxb);
             }
         }
     }
-    // dW [Co, rows] = (dWᵀ)ᵀ
-    let mut dw = vec![0.0f32; sh.co * rows];
-    for r in 0..rows {
-        for o in 0..sh.co {
-            dw[o * rows + r] = dwt[r * sh.co + o];
-        }
-    }
-    (dx, dw, db)
+    (dx, transpose_dw(sh, &dwt), db)
 }
 
 /// [`spatial_backward_with`] with its work items spread over the pool's threads ([`item_parallel`]), for a
@@ -950,13 +1014,26 @@ fn spatial_backward_items(
         unsafe { dx.set_len(sh.x_len()) };
         dx
     });
+    (dx, transpose_dw(sh, &dwt), db)
+}
+
+/// `dW [Co, rows] = (dWᵀ)ᵀ`, a row of `dW` per task when the pool has several threads (a copy: the same
+/// values at any thread count).
+fn transpose_dw(sh: &SpatialShape, dwt: &[f32]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let rows = sh.rows();
     let mut dw = vec![0.0f32; sh.co * rows];
-    dw.par_chunks_mut(rows).enumerate().for_each(|(o, row)| {
+    let fill = |(o, row): (usize, &mut [f32])| {
         for (r, d) in row.iter_mut().enumerate() {
             *d = dwt[r * sh.co + o];
         }
-    });
-    (dx, dw, db)
+    };
+    if rayon::current_num_threads() > 1 {
+        dw.par_chunks_mut(rows).enumerate().for_each(fill);
+    } else {
+        dw.chunks_mut(rows).enumerate().for_each(fill);
+    }
+    dw
 }
 
 /// Shape of a temporal conv: `x [b, c, f, p]`, weight `[c, c, kt]`.
@@ -1035,6 +1112,99 @@ pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) 
     out
 }
 
+/// `dW[:, :, t] += dY_b[:, f0 + k0/P..] · x_b[:, g0 + k0/P..]ᵀ` over the products `k0..k1` of tap `t`'s
+/// sum (`m = o, n = i, k = len·P`; frame `f` at pixel `p` is product `(f − f0)·P + p`, so a range of
+/// products is a range of memory in every row). `par` overrides gemm's own parallelism.
+///
+/// # Safety
+/// `xb` and `dyb` are one batch item's `[C, F·P]`; `k0..k1` lies inside tap `t`'s `len·P` products.
+unsafe fn temporal_dw_product(
+    sh: &TemporalShape,
+    xb: &[f32],
+    dyb: &[f32],
+    dw: &mut [f32],
+    t: usize,
+    (k0, k1): (usize, usize),
+    par: Option<Parallelism>,
+) {
+    let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
+    let Some((f0, g0, _)) = sh.tap(t) else {
+        return;
+    };
+    let (m, n, k) = (c, c, k1 - k0);
+    unsafe {
+        mm_with(
+            m,
+            n,
+            k,
+            dw.as_mut_ptr().add(t),
+            (c * kt) as isize,
+            kt as isize,
+            true,
+            Mat {
+                ptr: dyb.as_ptr().add(f0 * sh.p + k0),
+                rs: fp as isize,
+                cs: 1,
+            },
+            Mat {
+                ptr: xb.as_ptr().add(g0 * sh.p + k0),
+                rs: 1,
+                cs: fp as isize,
+            },
+            par.unwrap_or_else(|| parallelism(m, n, k)),
+        );
+    }
+}
+
+/// Into how many parts the temporal dW's long sum is split across the pool's threads, or `None` for gemm's
+/// own split (one thread, or a conv too small to pay for it).
+///
+/// Why: dW is a `C × C` product over `F·P` pixels (160 × 160 over 24 576 for the bridge preset); gemm splits
+/// the `C × C` output between threads, which leaves most of them idle on a matrix that small. Parts of the
+/// pixel sum, one per thread, each summed into a dW of its own and added in order, keep every thread busy.
+/// The sum's order then depends on the thread count: the same bits on every run at one count, and within
+/// rounding of one thread's.
+fn temporal_dw_split(sh: &TemporalShape) -> Option<usize> {
+    let t = rayon::current_num_threads();
+    let products = sh.f * sh.p;
+    (t > 1 && sh.c * sh.c * products >= 1 << 21 && products >= 2 * t).then_some(t)
+}
+
+/// dW of every batch item and tap, its pixel sums split into `parts` contiguous ranges summed on separate
+/// threads ([`temporal_dw_split`]), then added in part order.
+fn temporal_dw_parts(sh: &TemporalShape, x: &[f32], dy: &[f32], parts: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
+    let partial: Vec<Vec<f32>> = (0..parts)
+        .into_par_iter()
+        .map(|j| {
+            let mut dw = vec![0.0f32; c * c * kt];
+            for bi in 0..sh.b {
+                let xb = &x[bi * c * fp..][..c * fp];
+                let dyb = &dy[bi * c * fp..][..c * fp];
+                for t in 0..kt {
+                    let Some((_, _, len)) = sh.tap(t) else {
+                        continue;
+                    };
+                    let n = len * sh.p;
+                    let range = (n * j / parts, n * (j + 1) / parts);
+                    // SAFETY: the range lies inside tap t's products of batch item bi.
+                    unsafe {
+                        temporal_dw_product(sh, xb, dyb, &mut dw, t, range, Some(Parallelism::None))
+                    };
+                }
+            }
+            dw
+        })
+        .collect();
+    let mut parts = partial.into_iter();
+    let mut dw = parts.next().unwrap_or_else(|| vec![0.0f32; c * c * kt]);
+    for p in parts {
+        dw.iter_mut().zip(&p).for_each(|(a, b)| *a += b);
+    }
+    dw
+}
+
 /// Gradients of [`temporal_forward`]: `(dx, dw, dbias)`; `dx` only when `need_dx`.
 pub fn temporal_backward(
     sh: &TemporalShape,
@@ -1049,9 +1219,13 @@ pub fn temporal_backward(
         "temporal conv backward: gradient length"
     );
     let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
-    let mut dw = vec![0.0f32; c * c * kt];
     let mut db = vec![0.0f32; c];
     let mut dx = need_dx.then(|| vec![0.0f32; sh.len()]);
+    let dw_split = temporal_dw_split(sh);
+    let mut dw = match dw_split {
+        Some(parts) => temporal_dw_parts(sh, x, dy, parts),
+        None => vec![0.0f32; c * c * kt],
+    };
     for bi in 0..sh.b {
         let xb = &x[bi * c * fp..][..c * fp];
         let dyb = &dy[bi * c * fp..][..c * fp];
@@ -1060,27 +1234,9 @@ pub fn temporal_backward(
             let Some((f0, g0, len)) = sh.tap(t) else {
                 continue;
             };
-            // dW[:, :, t] += dY_b[:, f0..] · x_b[:, g0..]ᵀ   (m = o, n = i, k = len·P)
-            unsafe {
-                mm(
-                    c,
-                    c,
-                    len * sh.p,
-                    dw.as_mut_ptr().add(t),
-                    (c * kt) as isize,
-                    kt as isize,
-                    true,
-                    Mat {
-                        ptr: dyb.as_ptr().add(f0 * sh.p),
-                        rs: fp as isize,
-                        cs: 1,
-                    },
-                    Mat {
-                        ptr: xb.as_ptr().add(g0 * sh.p),
-                        rs: 1,
-                        cs: fp as isize,
-                    },
-                );
+            if dw_split.is_none() {
+                // SAFETY: the views stay inside batch item bi's x and dY and dW's tap t.
+                unsafe { temporal_dw_product(sh, xb, dyb, &mut dw, t, (0, len * sh.p), None) };
             }
             if let Some(dx) = dx.as_mut() {
                 let dxb = &mut dx[bi * c * fp..][..c * fp];
@@ -1481,6 +1637,121 @@ mod tests {
                     .sum();
                 assert!((db[o] - want).abs() < 1e-4);
             }
+        }
+    }
+
+    /// Convs with fewer column blocks than threads (many channels on a small image, and stride 2 with dx)
+    /// run their blocks one after another with gemm's own split and the im2col / col2im split by channel
+    /// ([`im2col_block_split`], [`col2im_block_split`]): at 1, 2 and 3 threads the forward, dx and db are the
+    /// same bits, dW within rounding, and the forward matches the direct definition.
+    #[test]
+    fn convs_of_one_block_split_their_im2col_by_channel_with_the_same_result() {
+        let shapes = [
+            SpatialShape {
+                b: 1,
+                ci: 64,
+                f: 2,
+                h: 12,
+                w: 12,
+                co: 48,
+                k: 3,
+                s: 1,
+            },
+            SpatialShape {
+                b: 1,
+                ci: 64,
+                f: 2,
+                h: 24,
+                w: 24,
+                co: 32,
+                k: 3,
+                s: 2,
+            },
+        ];
+        for (i, sh) in shapes.iter().enumerate() {
+            let per = sh.k * sh.k * sh.f * sh.ho() * sh.wo();
+            assert!(
+                crate::kernels::on_threads(2, || channel_split(sh.ci, per)).is_some(),
+                "{sh:?}: the test must reach the split"
+            );
+            let blocks = blocks(sh, sh.rows(), sh.co, Blocking::DEFAULT);
+            assert!(
+                sh.s == 2 || blocks.len() == 1,
+                "{sh:?}: one block, so the serial loop runs"
+            );
+            let x = lcg(sh.x_len(), 61 + i as u64);
+            let w = lcg(sh.co * sh.rows(), 63 + i as u64);
+            let bias = lcg(sh.co, 65);
+            let dy = lcg(sh.out_len(), 67 + i as u64);
+            let run = |t: usize| {
+                crate::kernels::on_threads(t, || {
+                    (
+                        spatial_forward(sh, &x, &w, &bias),
+                        spatial_backward(sh, &x, &w, &dy, true),
+                    )
+                })
+            };
+            let (y1, (dx1, dw1, db1)) = run(1);
+            assert!(
+                max_diff(&y1, &spatial_ref(sh, &x, &w, &bias)) < 1e-4,
+                "{sh:?}: forward against the definition"
+            );
+            for t in [2, 3] {
+                let (y, (dx, dw, db)) = run(t);
+                assert_eq!(y, y1, "{sh:?} forward at {t} threads");
+                assert_eq!(dx, dx1, "{sh:?} dx at {t} threads");
+                assert_eq!(db, db1, "{sh:?} db at {t} threads");
+                assert!(max_diff(&dw, &dw1) < 1e-4, "{sh:?} dw at {t} threads");
+            }
+        }
+    }
+
+    /// At 1, 2 and 3 threads: forward, dx and db are the same bits as on one thread; dW, whose pixel sum is
+    /// split between the threads from 2 on ([`temporal_dw_split`]), is within rounding of one thread's (and
+    /// against the adjoint identity ⟨dy, y(x)⟩ = ⟨dW, W⟩) and the same bits on every run at one count.
+    #[test]
+    fn temporal_conv_gives_the_same_result_at_any_thread_count() {
+        let sh = TemporalShape {
+            b: 2,
+            c: 24,
+            f: 5,
+            p: 900,
+            kt: 3,
+        };
+        assert!(
+            crate::kernels::on_threads(2, || temporal_dw_split(&sh)).is_some(),
+            "the test must reach the split dW"
+        );
+        let x = lcg(sh.len(), 41);
+        let w = lcg(sh.c * sh.c * sh.kt, 43);
+        let bias = lcg(sh.c, 47);
+        let dy = lcg(sh.len(), 53);
+        let run = |t: usize| {
+            crate::kernels::on_threads(t, || {
+                (
+                    temporal_forward(&sh, &x, &w, &bias),
+                    temporal_backward(&sh, &x, &w, &dy, true),
+                )
+            })
+        };
+        let (y1, (dx1, dw1, db1)) = run(1);
+        let lhs = dot(&dy, &temporal_forward(&sh, &x, &w, &vec![0.0; sh.c]));
+        for t in [2, 3] {
+            let (y, (dx, dw, db)) = run(t);
+            assert_eq!(y, y1, "forward at {t} threads");
+            assert_eq!(dx, dx1, "dx at {t} threads");
+            assert_eq!(db, db1, "db at {t} threads");
+            let scale = dw1.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            assert!(
+                max_diff(&dw, &dw1) < 1e-5 * scale,
+                "dw at {t} threads: {} off, largest {scale}",
+                max_diff(&dw, &dw1)
+            );
+            assert!(
+                (lhs - dot(&dw, &w)).abs() < 1e-3 * lhs.abs().max(1.0),
+                "dw at {t} threads against the adjoint"
+            );
+            assert_eq!(run(t).1.1, dw, "dw twice at {t} threads");
         }
     }
 }

@@ -62,6 +62,20 @@ where
     }
 }
 
+/// `f(i)` for `i` in `0..count`, in order; in parallel when the whole norm is large enough to pay for it.
+/// Each value is computed by one thread, so the result does not depend on the thread count.
+fn map_indices<R, F>(sh: &NormShape, count: usize, f: F) -> Vec<R>
+where
+    R: Send,
+    F: Fn(usize) -> R + Sync + Send,
+{
+    if rayon::current_num_threads() > 1 && sh.len() >= PAR_MIN {
+        (0..count).into_par_iter().map(f).collect()
+    } else {
+        (0..count).map(f).collect()
+    }
+}
+
 /// `(y, mean, rstd)`: `y [n, c, s]`, and the per-`(n, g)` mean and `1/√(var + eps)` (biased
 /// variance), `[n·groups]` each.
 pub fn forward(
@@ -84,20 +98,18 @@ pub fn forward(
     );
     let (cg, s, glen) = (sh.cg(), sh.s, sh.group_len());
     // Statistics first (two passes per group in f64: mean, then the centred sum of squares).
-    let stats: Vec<(f32, f32)> = x
-        .chunks(glen.max(1))
-        .take(sh.n * sh.groups)
-        .map(|xg| {
-            let d = glen.max(1) as f64;
-            let mean = xg.iter().map(|v| f64::from(*v)).sum::<f64>() / d;
-            let var = xg
-                .iter()
-                .map(|v| (f64::from(*v) - mean).powi(2))
-                .sum::<f64>()
-                / d;
-            (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
-        })
-        .collect();
+    // Each group's sums run on one thread in one order, so the statistics are the same bits at any thread count.
+    let stats: Vec<(f32, f32)> = map_indices(sh, sh.n * sh.groups, |i| {
+        let xg = &x[i * glen..][..glen];
+        let d = glen.max(1) as f64;
+        let mean = xg.iter().map(|v| f64::from(*v)).sum::<f64>() / d;
+        let var = xg
+            .iter()
+            .map(|v| (f64::from(*v) - mean).powi(2))
+            .sum::<f64>()
+            / d;
+        (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
+    });
     let mut y = vec![0.0f32; sh.len()];
     for_groups(sh, &mut y, |i, yg| {
         let (mean, rstd) = stats[i];
@@ -138,18 +150,18 @@ pub fn backward(
         "group norm backward: statistics length"
     );
     let (c, cg, s, glen) = (sh.c, sh.cg(), sh.s, sh.group_len());
-    // Per (n, channel): Σ dy·x and Σ dy.
-    let mut ds = vec![0.0f64; sh.n * c];
-    let mut db = vec![0.0f64; sh.n * c];
-    for (i, (dsv, dbv)) in ds.iter_mut().zip(db.iter_mut()).enumerate() {
+    // Per (n, channel): Σ dy·x and Σ dy (each row summed on one thread, in one order).
+    let (ds, db): (Vec<f64>, Vec<f64>) = map_indices(sh, sh.n * c, |i| {
         let (xr, gr) = (&x[i * s..][..s], &dy[i * s..][..s]);
         let (mut a, mut b) = (0.0f64, 0.0f64);
         for (xv, gv) in xr.iter().zip(gr) {
             a += f64::from(*gv) * f64::from(*xv);
             b += f64::from(*gv);
         }
-        (*dsv, *dbv) = (a, b);
-    }
+        (a, b)
+    })
+    .into_iter()
+    .unzip();
     let mut dweight = vec![0.0f32; c];
     let mut dbias = vec![0.0f32; c];
     for ch in 0..c {
