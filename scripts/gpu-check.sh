@@ -97,7 +97,10 @@ bench() {
     --threads "$(nproc)" --batch "$batch" --sample-batch "$sbatch" --steps "$STEPS" --sample-steps "$ssteps" \
     >"$work/bench.json" 2>"$work/bench.err"
   local rc=$?
-  if [ $rc -ne 0 ]; then
+  if [ $rc -eq 124 ]; then
+    echo "$preset batch $batch: stopped by the time box after ${limit} s"
+    return 1
+  elif [ $rc -ne 0 ]; then
     echo "$preset batch $batch: failed (exit $rc): $(grep -v '^device ' "$work/bench.err" | tail -n 2 | tr '\n' ' ')"
     return 1
   fi
