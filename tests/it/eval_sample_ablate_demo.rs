@@ -33,24 +33,7 @@ fn eval_json_is_deterministic_and_sample_writes_gif_and_png() {
     a.extend(small_with_data(&["train.steps=2"]));
     expect_code(&run("avdc-train", &a), 0, "train");
 
-    let eval = |seed: &str| {
-        let mut a = args(&["--run"]);
-        a.extend([p(&r), "--data".into(), p(&dataset())]);
-        a.extend(args(&[
-            "--samples",
-            "2",
-            "--steps",
-            "2",
-            "--json",
-            "--seed",
-            seed,
-        ]));
-        let o = run("avdc-eval", &a);
-        let t = expect_code(&o, 0, "eval");
-        let j: serde_json::Value =
-            serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {t}"));
-        j
-    };
+    let eval = |seed: &str| eval_json(&r, &["--seed", seed], "eval");
     let j = eval("0");
     let mse = j["mse_mean"].as_f64().expect("mse_mean");
     assert!((0.0..=1.0).contains(&mse), "{j}");

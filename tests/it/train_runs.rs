@@ -722,23 +722,11 @@ fn a_run_moves_between_devices_and_continues() {
 
     // Evaluated on the test device and on the CPU: the same numbers, within the same tolerance.
     let eval = |device: &str| {
-        let mut a = args(&["--run"]);
-        a.extend([p(&moved), "--data".into(), p(&dataset())]);
-        a.extend(args(&[
-            "--samples",
-            "2",
-            "--steps",
-            "2",
-            "--json",
-            "--seed",
-            "0",
-            "--device",
-            device,
-        ]));
-        let o = run("avdc-eval", &a);
-        let t = expect_code(&o, 0, &format!("eval on {device}"));
-        let j: serde_json::Value =
-            serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {t}"));
+        let j = eval_json(
+            &moved,
+            &["--seed", "0", "--device", device],
+            &format!("eval on {device}"),
+        );
         j["mse_mean"].as_f64().expect("mse_mean")
     };
     let (on_dev, on_cpu) = (eval(&dev), eval("cpu"));

@@ -131,6 +131,18 @@ pub fn p(path: &Path) -> String {
     path.display().to_string()
 }
 
+/// `avdc-eval --json` of run `run` on [`dataset`]: 2 samples, 2 DDIM steps, plus `extra`; the parsed report
+/// (`what` names the call in a failure).
+pub fn eval_json(run_dir: &Path, extra: &[&str], what: &str) -> serde_json::Value {
+    let mut a = args(&["--run"]);
+    a.extend([p(run_dir), "--data".into(), p(&dataset())]);
+    a.extend(args(&["--samples", "2", "--steps", "2", "--json"]));
+    a.extend(args(extra));
+    let o = run("avdc-eval", &a);
+    let t = expect_code(&o, 0, what);
+    serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{what}: {e}: {t}"))
+}
+
 /// The step of a run's `latest` checkpoint pointer.
 pub fn latest_step(run: &Path) -> u64 {
     let l = std::fs::read_to_string(run.join("checkpoints/latest")).unwrap();
