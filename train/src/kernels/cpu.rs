@@ -351,8 +351,9 @@ fn im2col_block_split(sh: &SpatialShape, xb: &[f32], g: (usize, usize), cols: &m
     }
 }
 
-/// Channels per thread for [`im2col_block_split`] and [`col2im_block_split`], or `None` to stay on this
-/// thread (one thread, one channel, or too little to copy for a fork to pay).
+/// Channels per task (four tasks per thread, for balance) for [`im2col_block_split`] and
+/// [`col2im_block_split`], or `None` to stay on this thread (one thread, one channel, or too little to copy
+/// for a fork to pay).
 fn channel_split(channels: usize, per_channel: usize) -> Option<usize> {
     let t = rayon::current_num_threads();
     (t > 1 && channels > 1 && channels * per_channel >= 1 << 17).then(|| channels.div_ceil(4 * t))
