@@ -586,10 +586,31 @@ unsafe fn forward_block(
             rhs,
             item_gemm(in_items, sh.co, nb, rows),
         );
-        for (o, b) in bias.iter().enumerate() {
-            let row = std::slice::from_raw_parts_mut(ob.add(o * n + c0), nb);
-            row.iter_mut().for_each(|v| *v += b);
-        }
+        add_bias_rows(ob, bias, n, (c0, nb), !in_items);
+    }
+}
+
+/// `ob[o, c0..c0+nb] += bias[o]` for every row `o`; split by row over the pool's threads when `par` (a
+/// one-block conv, whose bias pass would otherwise run on one thread while the others wait).
+///
+/// # Safety
+/// `ob` addresses `bias.len()` rows of `n` elements, columns `c0..c0+nb` written by nobody else meanwhile.
+unsafe fn add_bias_rows(ob: *mut f32, bias: &[f32], n: usize, (c0, nb): (usize, usize), par: bool) {
+    use rayon::prelude::*;
+    let ob = SharedPtr(ob);
+    let add = |o: usize| {
+        // SAFETY: row o's columns c0..c0+nb, which only this call of `add` touches.
+        let row = unsafe { std::slice::from_raw_parts_mut({ &ob }.0.add(o * n + c0), nb) };
+        let b = bias[o];
+        row.iter_mut().for_each(|v| *v += b);
+    };
+    if par && rayon::current_num_threads() > 1 && bias.len() * nb >= PAR_ELEMENTS {
+        (0..bias.len())
+            .into_par_iter()
+            .with_min_len(4)
+            .for_each(add);
+    } else {
+        (0..bias.len()).for_each(add);
     }
 }
 
@@ -770,10 +791,44 @@ fn transposed(
     (flipped_kernel(sh, w), dsh, dblocks)
 }
 
-/// `db[o] += Σ dY_b[o, :]` for one batch item's `[C, n]` gradient.
-fn add_bias_grad(db: &mut [f32], dyb: &[f32], n: usize) {
-    for (o, row) in dyb.chunks_exact(n).enumerate() {
-        db[o] += row.iter().sum::<f32>();
+/// Elements below which a bias pass stays on the calling thread (a fork and join costs about as much as
+/// adding this many floats).
+const PAR_ELEMENTS: usize = 1 << 16;
+
+/// `Σ row` as 16 interleaved partial sums, added in a fixed order at the end. A plain `iter().sum()` is one
+/// dependent add per element (4 cycles each); this vectorises and gives the same bits on every call.
+fn row_sum(row: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; 16];
+    let mut chunks = row.chunks_exact(16);
+    for c in &mut chunks {
+        lanes.iter_mut().zip(c).for_each(|(a, v)| *a += v);
+    }
+    for w in [8, 4, 2, 1] {
+        for i in 0..w {
+            lanes[i] += lanes[i + w];
+        }
+    }
+    lanes[0] + chunks.remainder().iter().sum::<f32>()
+}
+
+/// The bias gradient of a `[B, C, n]` output gradient: `db[o] = Σ_b Σ_j dY[b, o, j]`, batch items added in
+/// order. One channel per task when the pool has several threads; each channel's sum is the same at any
+/// thread count.
+fn bias_grad(dy: &[f32], b: usize, c: usize, n: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    let channel = |o: usize| {
+        (0..b).fold(0.0f32, |acc, bi| {
+            acc + row_sum(&dy[(bi * c + o) * n..][..n])
+        })
+    };
+    if rayon::current_num_threads() > 1 && dy.len() >= PAR_ELEMENTS {
+        (0..c)
+            .into_par_iter()
+            .with_min_len(4)
+            .map(channel)
+            .collect()
+    } else {
+        (0..c).map(channel).collect()
     }
 }
 
@@ -836,7 +891,6 @@ pub fn spatial_backward_with(
     let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     let mut dwt = vec![0.0f32; rows * sh.co];
-    let mut db = vec![0.0f32; sh.co];
     let mut dx = need_dx.then(|| vec![0.0f32; sh.x_len()]);
     let im2 = !sh.is_pointwise();
     let block_list = blocks(sh, rows, sh.co, bl);
@@ -844,6 +898,7 @@ pub fn spatial_backward_with(
     if im2 && (!need_dx || sh.s == 1) && item_parallel(sh.b * block_list.len()) {
         return spatial_backward_items(sh, x, w, dy, need_dx, bl, &block_list);
     }
+    let db = bias_grad(dy, sh.b, sh.co, n);
     let mut cols = block_scratch(sh, rows, &block_list);
     // The transposed conv of dY (stride 1): a conv Co → Ci with the flipped kernel.
     let mut flipped = (need_dx && im2 && sh.s == 1).then(|| {
@@ -864,7 +919,6 @@ pub fn spatial_backward_with(
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         let dyb = &dy[bi * sh.co * n..][..sh.co * n];
-        add_bias_grad(&mut db, dyb, n);
         // dWᵀ [rows, Co] += cols_b [rows, N] · dY_bᵀ [N, Co], one column block (a slice of N) at a time.
         for &(g0, g1) in &block_list {
             let (c0, nb) = (g0 * wo, (g1 - g0) * wo);
@@ -954,11 +1008,7 @@ fn spatial_backward_items(
     use rayon::prelude::*;
     let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
-    let mut db = vec![0.0f32; sh.co];
-    for bi in 0..sh.b {
-        let dyb = &dy[bi * sh.co * n..][..sh.co * n];
-        add_bias_grad(&mut db, dyb, n);
-    }
+    let db = bias_grad(dy, sh.b, sh.co, n);
     let items = work_items(sh.b, block_list);
     let groups = rayon::current_num_threads().min(items.len()).max(1);
     let per = items.len().div_ceil(groups);
@@ -1076,12 +1126,28 @@ pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) 
     assert_eq!(w.len(), sh.c * sh.c * sh.kt, "temporal conv: weight length");
     let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
     let mut out = vec![0.0f32; sh.len()];
+    // The bias first (the taps accumulate onto it), row by row on the pool's threads: on one thread this
+    // pass and its page faults took a tenth of the temporal conv while the other threads waited.
+    let fill = |(j, row): (usize, &mut [f32])| row.fill(bias[j % c]);
+    if rayon::current_num_threads() > 1 && out.len() >= PAR_ELEMENTS {
+        use rayon::prelude::*;
+        out.par_chunks_mut(fp.max(1)).enumerate().for_each(fill);
+    } else {
+        out.chunks_mut(fp.max(1)).enumerate().for_each(fill);
+    }
+    if let Some(parts) = temporal_column_split(sh) {
+        // out_b[:, f0..f0+len] += W_t · x_b[:, g0..g0+len], each thread for its own output columns.
+        let w_t = |t: usize| Mat {
+            ptr: w[t..].as_ptr(),
+            rs: (c * kt) as isize,
+            cs: kt as isize,
+        };
+        temporal_taps_by_column(sh, x, &mut out, parts, w_t, |t| sh.tap(t));
+        return out;
+    }
     for bi in 0..sh.b {
         let xb = &x[bi * c * fp..][..c * fp];
         let ob = &mut out[bi * c * fp..][..c * fp];
-        for (o, row) in ob.chunks_exact_mut(fp).enumerate() {
-            row.fill(bias[o]);
-        }
         for t in 0..kt {
             let Some((f0, g0, len)) = sh.tap(t) else {
                 continue;
@@ -1111,6 +1177,80 @@ pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) 
         }
     }
     out
+}
+
+/// Into how many output-column parts the temporal conv's tap products (the forward, and dx) are split across
+/// the pool's threads, or `None` for gemm's own split (one thread, or a conv too small to pay for it).
+///
+/// Why: each tap is a `C × C` weight times a `C × F·P` slab of frames, a short-`k` product that gemm's own
+/// split divided unevenly (the Bridge preset's 160-channel conv ran 1.4× faster on two threads, not 2×) and
+/// forks and joins once per tap. One range of output columns per thread, all taps of it in tap order with a
+/// single-threaded gemm each, does every output element's sum in the serial order: the same result at any
+/// thread count.
+fn temporal_column_split(sh: &TemporalShape) -> Option<usize> {
+    let t = rayon::current_num_threads();
+    let products = sh.f * sh.p;
+    (t > 1 && sh.c * sh.c * products >= 1 << 21 && products >= 64 * t).then_some(t)
+}
+
+/// `dst_b[:, d0·P + j] += A_t · src_b[:, s0·P + j]` for `j` in `0..len·P`, for every tap `t` with
+/// `span(t) = Some((d0, s0, len))` and every batch item, `A_t = lhs(t)` (`C × C`): the destination's columns
+/// cut into `parts` ranges (multiples of 16 floats, so no two threads share a cache line), each range's
+/// products in batch and tap order on one thread.
+fn temporal_taps_by_column(
+    sh: &TemporalShape,
+    src: &[f32],
+    dst: &mut [f32],
+    parts: usize,
+    lhs: impl Fn(usize) -> Mat + Sync,
+    span: impl Fn(usize) -> Option<(usize, usize, usize)> + Sync,
+) {
+    use rayon::prelude::*;
+    let (c, fp, p) = (sh.c, sh.f * sh.p, sh.p);
+    let edge = |j: usize| {
+        if j == parts {
+            fp
+        } else {
+            (fp * j / parts) & !15
+        }
+    };
+    let dst_p = SharedPtr(dst.as_mut_ptr());
+    (0..parts).into_par_iter().for_each(|j| {
+        let (a, b) = (edge(j), edge(j + 1));
+        for bi in 0..sh.b {
+            for t in 0..sh.kt {
+                let Some((d0, s0, len)) = span(t) else {
+                    continue;
+                };
+                // This tap's destination columns, cut to the part's.
+                let (lo, hi) = (a.max(d0 * p), b.min((d0 + len) * p));
+                if lo >= hi {
+                    continue;
+                }
+                let k0 = lo - d0 * p;
+                // SAFETY: part j writes columns a..b of every row of dst, which no other part writes; the
+                // source view lies inside batch item bi's [C, F·P] (column s0·P + k0 + (hi − lo) ≤ F·P).
+                unsafe {
+                    mm_with(
+                        c,
+                        hi - lo,
+                        c,
+                        { &dst_p }.0.add(bi * c * fp + lo),
+                        fp as isize,
+                        1,
+                        true,
+                        lhs(t),
+                        Mat {
+                            ptr: src.as_ptr().add(bi * c * fp + s0 * p + k0),
+                            rs: fp as isize,
+                            cs: 1,
+                        },
+                        Parallelism::None,
+                    );
+                }
+            }
+        }
+    });
 }
 
 /// `dW[:, :, t] += dY_b[:, f0 + k0/P..] · x_b[:, g0 + k0/P..]ᵀ` over the products `k0..k1` of tap `t`'s
@@ -1220,17 +1360,28 @@ pub fn temporal_backward(
         "temporal conv backward: gradient length"
     );
     let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
-    let mut db = vec![0.0f32; c];
+    let db = bias_grad(dy, sh.b, c, fp);
     let mut dx = need_dx.then(|| vec![0.0f32; sh.len()]);
     let dw_split = temporal_dw_split(sh);
     let mut dw = match dw_split {
         Some(parts) => temporal_dw_parts(sh, x, dy, parts),
         None => vec![0.0f32; c * c * kt],
     };
+    let dx_split = temporal_column_split(sh);
+    if let (Some(parts), Some(dx)) = (dx_split, dx.as_mut()) {
+        // dx_b[:, g0..] += W_tᵀ · dY_b[:, f0..], each thread for its own columns of dx.
+        let wt_t = |t: usize| Mat {
+            ptr: w[t..].as_ptr(),
+            rs: kt as isize,
+            cs: (c * kt) as isize,
+        };
+        temporal_taps_by_column(sh, dy, dx, parts, wt_t, |t| {
+            sh.tap(t).map(|(f0, g0, len)| (g0, f0, len))
+        });
+    }
     for bi in 0..sh.b {
         let xb = &x[bi * c * fp..][..c * fp];
         let dyb = &dy[bi * c * fp..][..c * fp];
-        add_bias_grad(&mut db, dyb, fp);
         for t in 0..kt {
             let Some((f0, g0, len)) = sh.tap(t) else {
                 continue;
@@ -1239,7 +1390,7 @@ pub fn temporal_backward(
                 // SAFETY: the views stay inside batch item bi's x and dY and dW's tap t.
                 unsafe { temporal_dw_product(sh, xb, dyb, &mut dw, t, (0, len * sh.p), None) };
             }
-            if let Some(dx) = dx.as_mut() {
+            if let (None, Some(dx)) = (dx_split, dx.as_mut()) {
                 let dxb = &mut dx[bi * c * fp..][..c * fp];
                 // dx_b[:, g0..] += W_tᵀ [C(i), C(o)] · dY_b[:, f0..]
                 unsafe {
@@ -1314,6 +1465,18 @@ mod tests {
     }
 
     use crate::kernels::test_values as lcg;
+
+    /// `db[o] = Σ_b Σ_j dy[b, o, j]` in f64.
+    fn bias_ref(dy: &[f32], b: usize, c: usize, n: usize) -> Vec<f32> {
+        (0..c)
+            .map(|o| {
+                (0..b)
+                    .flat_map(|bi| &dy[(bi * c + o) * n..][..n])
+                    .map(|v| f64::from(*v))
+                    .sum::<f64>() as f32
+            })
+            .collect()
+    }
 
     fn dot(a: &[f32], b: &[f32]) -> f64 {
         a.iter().zip(b).map(|(x, y)| *x as f64 * *y as f64).sum()
@@ -1652,9 +1815,9 @@ mod tests {
                 b: 1,
                 ci: 64,
                 f: 2,
-                h: 12,
-                w: 12,
-                co: 48,
+                h: 16,
+                w: 16,
+                co: 256,
                 k: 3,
                 s: 1,
             },
@@ -1697,6 +1860,11 @@ mod tests {
                 max_diff(&y1, &spatial_ref(sh, &x, &w, &bias)) < 1e-4,
                 "{sh:?}: forward against the definition"
             );
+            let n = sh.f * sh.ho() * sh.wo();
+            assert!(
+                max_diff(&db1, &bias_ref(&dy, sh.b, sh.co, n)) < 1e-3,
+                "{sh:?}: db against the definition"
+            );
             for t in [2, 3] {
                 let (y, (dx, dw, db)) = run(t);
                 assert_eq!(y, y1, "{sh:?} forward at {t} threads");
@@ -1707,52 +1875,79 @@ mod tests {
         }
     }
 
-    /// At 1, 2 and 3 threads: forward, dx and db are the same bits as on one thread; dW, whose pixel sum is
-    /// split between the threads from 2 on ([`temporal_dw_split`]), is within rounding of one thread's (and
+    /// At 1, 2 and 3 threads: forward, dx and db are the same bits as on one thread (the forward's and dx's
+    /// tap products split by output column from 2 threads on, [`temporal_column_split`]); dW, whose pixel
+    /// sum is split between the threads ([`temporal_dw_split`]), is within rounding of one thread's (and
     /// against the adjoint identity ⟨dy, y(x)⟩ = ⟨dW, W⟩) and the same bits on every run at one count.
     #[test]
     fn temporal_conv_gives_the_same_result_at_any_thread_count() {
-        let sh = TemporalShape {
-            b: 2,
-            c: 24,
-            f: 5,
-            p: 900,
-            kt: 3,
-        };
-        assert!(
-            crate::kernels::on_threads(2, || temporal_dw_split(&sh)).is_some(),
-            "the test must reach the split dW"
-        );
-        let x = lcg(sh.len(), 41);
-        let w = lcg(sh.c * sh.c * sh.kt, 43);
-        let bias = lcg(sh.c, 47);
-        let dy = lcg(sh.len(), 53);
-        let run = |t: usize| {
-            crate::kernels::on_threads(t, || {
-                (
-                    temporal_forward(&sh, &x, &w, &bias),
-                    temporal_backward(&sh, &x, &w, &dy, true),
-                )
-            })
-        };
-        let (y1, (dx1, dw1, db1)) = run(1);
-        let lhs = dot(&dy, &temporal_forward(&sh, &x, &w, &vec![0.0; sh.c]));
-        for t in [2, 3] {
-            let (y, (dx, dw, db)) = run(t);
-            assert_eq!(y, y1, "forward at {t} threads");
-            assert_eq!(dx, dx1, "dx at {t} threads");
-            assert_eq!(db, db1, "db at {t} threads");
-            let scale = dw1.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        // The second shape has more channels than gemm's k-block may hold.
+        let shapes = [
+            TemporalShape {
+                b: 2,
+                c: 24,
+                f: 5,
+                p: 900,
+                kt: 3,
+            },
+            TemporalShape {
+                b: 1,
+                c: 320,
+                f: 3,
+                p: 70,
+                kt: 3,
+            },
+        ];
+        for (i, sh) in shapes.iter().enumerate() {
+            let sh = *sh;
             assert!(
-                max_diff(&dw, &dw1) < 1e-5 * scale,
-                "dw at {t} threads: {} off, largest {scale}",
-                max_diff(&dw, &dw1)
+                crate::kernels::on_threads(2, || temporal_dw_split(&sh)).is_some()
+                    && crate::kernels::on_threads(3, || temporal_column_split(&sh)).is_some(),
+                "{sh:?}: the test must reach the split dW and the split taps"
+            );
+            let x = lcg(sh.len(), 41 + i as u64);
+            let w = lcg(sh.c * sh.c * sh.kt, 43 + i as u64);
+            let bias = lcg(sh.c, 47);
+            let dy = lcg(sh.len(), 53 + i as u64);
+            let run = |t: usize| {
+                crate::kernels::on_threads(t, || {
+                    (
+                        temporal_forward(&sh, &x, &w, &bias),
+                        temporal_backward(&sh, &x, &w, &dy, true),
+                    )
+                })
+            };
+            let (y1, (dx1, dw1, db1)) = run(1);
+            assert!(
+                max_diff(&y1, &temporal_ref(&sh, &x, &w, &bias)) < 1e-4,
+                "{sh:?} forward"
             );
             assert!(
-                (lhs - dot(&dw, &w)).abs() < 1e-3 * lhs.abs().max(1.0),
-                "dw at {t} threads against the adjoint"
+                max_diff(&db1, &bias_ref(&dy, sh.b, sh.c, sh.f * sh.p)) < 1e-3,
+                "{sh:?} db"
             );
-            assert_eq!(run(t).1.1, dw, "dw twice at {t} threads");
+            let lhs = dot(&dy, &temporal_forward(&sh, &x, &w, &vec![0.0; sh.c]));
+            assert!(
+                (lhs - dot(dx1.as_ref().unwrap(), &x)).abs() < 1e-3 * lhs.abs().max(1.0),
+                "{sh:?} dx against the adjoint"
+            );
+            for t in [2, 3] {
+                let (y, (dx, dw, db)) = run(t);
+                assert_eq!(y, y1, "{sh:?} forward at {t} threads");
+                assert_eq!(dx, dx1, "{sh:?} dx at {t} threads");
+                assert_eq!(db, db1, "{sh:?} db at {t} threads");
+                let scale = dw1.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                assert!(
+                    max_diff(&dw, &dw1) < 1e-5 * scale,
+                    "{sh:?} dw at {t} threads: {} off, largest {scale}",
+                    max_diff(&dw, &dw1)
+                );
+                assert!(
+                    (lhs - dot(&dw, &w)).abs() < 1e-3 * lhs.abs().max(1.0),
+                    "{sh:?} dw at {t} threads against the adjoint"
+                );
+                assert_eq!(run(t).1.1, dw, "{sh:?} dw twice at {t} threads");
+            }
         }
     }
 }
