@@ -429,9 +429,16 @@ pub struct SeriesReport {
     pub runs: Vec<(usize, BenchReport)>,
 }
 
+/// The median (of an even count, the mean of the middle two: the upper one alone made two timed steps
+/// report the slower).
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+    let n = v.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => v[n / 2],
+        _ => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 /// Runs `rounds` rounds at each of `threads`, every run a fresh process: `exe` with `args` (a `bench`
@@ -898,4 +905,14 @@ pub fn ops_series(
         repeats: repeats.max(1),
         ops,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn median_of_odd_even_and_empty() {
+        assert_eq!(super::median(vec![3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(super::median(vec![4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(super::median(Vec::new()).is_nan());
+    }
 }
