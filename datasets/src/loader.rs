@@ -11,6 +11,11 @@
 //! - [`Loader`] runs a `BatchBuilder` on a background thread that keeps at most `prefetch` batches in a bounded
 //!   channel, so memory is bounded by the queue, not by the dataset (plus, only when every sample is
 //!   deterministic and `cache_bytes > 0`, a clip cache of at most `cache_bytes`);
+//! - the loader's threads (its `threads` decode threads and the background one) run at the lowest CPU
+//!   priority ([`yield_to_compute`]): training uses one compute thread per core, and a decode thread that
+//!   took a core in the middle of a parallel kernel would stall every thread of that kernel at its join.
+//!   At low priority the loader gets the cores whenever a compute thread waits, and takes almost nothing
+//!   from them otherwise, so the two budgets do not oversubscribe the cores;
 //! - [`inspect`] plans and renders clips for `avdc-data sample`; [`bench`] times the loader.
 //!
 //! A batch follows AVDC's tensor contract: `x: [B, 3·(T−1), H, W]` (frame-major, channel `3·f + c`) and
@@ -419,6 +424,7 @@ impl BatchBuilder {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.threads)
             .thread_name(|i| format!("avdc-loader-{i}"))
+            .start_handler(|_| yield_to_compute())
             .build()
             .map_err(|e| LoaderError::ThreadPool {
                 threads: config.threads,
@@ -590,7 +596,10 @@ impl Loader {
         let frame_size = builder.frame_size();
         let handle = std::thread::Builder::new()
             .name("avdc-loader".into())
-            .spawn(move || produce(builder, start, tx))
+            .spawn(move || {
+                yield_to_compute();
+                produce(builder, start, tx)
+            })
             .map_err(|e| LoaderError::ThreadPool {
                 threads: 1,
                 reason: e.to_string(),
@@ -618,6 +627,21 @@ impl Loader {
     /// Size `(W, H)` of every preprocessed frame.
     pub fn frame_size(&self) -> Size {
         self.frame_size
+    }
+}
+
+/// The nice value of the loader's threads: the lowest priority.
+pub const LOADER_NICE: i32 = 19;
+
+/// Lowers the calling thread (only it: on Linux the nice value is per thread) to [`LOADER_NICE`], so that the
+/// scheduler gives a core to a compute thread first. A failure leaves the thread at its priority: the loader
+/// works the same, only with less regard for the compute threads. Other systems: nothing.
+pub fn yield_to_compute() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: gettid and setpriority take no pointers; they change only this thread's nice value.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, LOADER_NICE);
     }
 }
 

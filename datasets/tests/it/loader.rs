@@ -341,3 +341,57 @@ fn clip_cache_changes_nothing_but_speed() {
     );
     b.iter().for_each(check_pixels);
 }
+
+/// The loader's threads (its decode pool and the background thread) run at the lowest CPU priority, so a
+/// training run's compute threads, one per core, get the cores first.
+#[cfg(target_os = "linux")]
+#[test]
+fn loader_threads_yield_the_cores_to_compute() {
+    use avdc_datasets::loader::LOADER_NICE;
+    // (name, nice) of this process's threads named avdc-loader*; the nice value is field 19 of `stat`,
+    // counted after the parenthesised name.
+    fn loader_threads() -> Vec<(String, i32)> {
+        let mut out = Vec::new();
+        for task in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+            let comm = std::fs::read_to_string(task.path().join("comm")).unwrap_or_default();
+            let comm = comm.trim().to_string();
+            if !comm.starts_with("avdc-loader") {
+                continue;
+            }
+            let stat = std::fs::read_to_string(task.path().join("stat")).unwrap_or_default();
+            let Some((_, rest)) = stat.rsplit_once(')') else {
+                continue;
+            };
+            let nice = rest.split_whitespace().nth(16).and_then(|v| v.parse().ok());
+            if let Some(nice) = nice {
+                out.push((comm, nice));
+            }
+        }
+        out
+    }
+    let (_dir, ds) = open(Codec::Png);
+    // No end epoch: the background thread fills its queue and waits, so every thread stays alive.
+    let cfg = LoaderConfig {
+        threads: 2,
+        epochs: None,
+        ..config(Sampler::Adaptive { frames: 8 }, 2)
+    };
+    let loader = Loader::new(ds, &cfg, Cursor::default()).unwrap();
+    // The threads set their priority as they start: wait for them.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    let seen = loop {
+        let seen = loader_threads();
+        let pool = seen.iter().filter(|(n, _)| n != "avdc-loader").count();
+        let ready = seen.iter().any(|(n, _)| n == "avdc-loader") && pool >= 2;
+        if ready && seen.iter().all(|(_, nice)| *nice == LOADER_NICE) {
+            break seen;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "loader threads (name, nice): {seen:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert!(seen.len() >= 3, "{seen:?}");
+    drop(loader);
+}
