@@ -795,30 +795,19 @@ fn transposed(
 /// adding this many floats).
 const PAR_ELEMENTS: usize = 1 << 16;
 
-/// `Σ row` as 16 interleaved partial sums, added in a fixed order at the end. A plain `iter().sum()` is one
-/// dependent add per element (4 cycles each); this vectorises and gives the same bits on every call.
-fn row_sum(row: &[f32]) -> f32 {
-    let mut lanes = [0.0f32; 16];
-    let mut chunks = row.chunks_exact(16);
-    for c in &mut chunks {
-        lanes.iter_mut().zip(c).for_each(|(a, v)| *a += v);
-    }
-    for w in [8, 4, 2, 1] {
-        for i in 0..w {
-            lanes[i] += lanes[i + w];
-        }
-    }
-    lanes[0] + chunks.remainder().iter().sum::<f32>()
-}
-
 /// The bias gradient of a `[B, C, n]` output gradient: `db[o] = Σ_b Σ_j dY[b, o, j]`, batch items added in
 /// order. One channel per task when the pool has several threads; each channel's sum is the same at any
 /// thread count.
+///
+/// Each row is summed element by element, one dependent add after another. 16 interleaved partial sums
+/// would vectorise, but they change the last bits of every gradient. Then a run saved by an older version
+/// would no longer resume to that version's losses and gradient norms bit for bit
+/// (`tests/it/train_runs.rs`), for a pass that takes about 1% of a Bridge step.
 fn bias_grad(dy: &[f32], b: usize, c: usize, n: usize) -> Vec<f32> {
     use rayon::prelude::*;
     let channel = |o: usize| {
         (0..b).fold(0.0f32, |acc, bi| {
-            acc + row_sum(&dy[(bi * c + o) * n..][..n])
+            acc + dy[(bi * c + o) * n..][..n].iter().sum::<f32>()
         })
     };
     if rayon::current_num_threads() > 1 && dy.len() >= PAR_ELEMENTS {
