@@ -804,21 +804,11 @@ const PAR_ELEMENTS: usize = 1 << 16;
 /// would no longer resume to that version's losses and gradient norms bit for bit
 /// (`tests/it/train_runs.rs`), for a pass that takes about 1% of a Bridge step.
 fn bias_grad(dy: &[f32], b: usize, c: usize, n: usize) -> Vec<f32> {
-    use rayon::prelude::*;
-    let channel = |o: usize| {
+    crate::kernels::map_indices(c, dy.len() >= PAR_ELEMENTS, |o| {
         (0..b).fold(0.0f32, |acc, bi| {
             acc + dy[(bi * c + o) * n..][..n].iter().sum::<f32>()
         })
-    };
-    if rayon::current_num_threads() > 1 && dy.len() >= PAR_ELEMENTS {
-        (0..c)
-            .into_par_iter()
-            .with_min_len(4)
-            .map(channel)
-            .collect()
-    } else {
-        (0..c).map(channel).collect()
-    }
+    })
 }
 
 /// The kernel of the transposed conv (stride 1): `W̃[i, (o, ey, ex)] = W[o, i, k−1−ey, k−1−ex]`, `[Ci, Co·k·k]`.
@@ -1124,47 +1114,15 @@ pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) 
     } else {
         out.chunks_mut(fp.max(1)).enumerate().for_each(fill);
     }
-    if let Some(parts) = temporal_column_split(sh) {
-        // out_b[:, f0..f0+len] += W_t · x_b[:, g0..g0+len], each thread for its own output columns.
-        let w_t = |t: usize| Mat {
-            ptr: w[t..].as_ptr(),
-            rs: (c * kt) as isize,
-            cs: kt as isize,
-        };
-        temporal_taps_by_column(sh, x, &mut out, parts, w_t, |t| sh.tap(t));
-        return out;
-    }
-    for bi in 0..sh.b {
-        let xb = &x[bi * c * fp..][..c * fp];
-        let ob = &mut out[bi * c * fp..][..c * fp];
-        for t in 0..kt {
-            let Some((f0, g0, len)) = sh.tap(t) else {
-                continue;
-            };
-            // out_b[:, f0..f0+len] += W_t [C, C] · x_b[:, g0..g0+len]
-            unsafe {
-                mm(
-                    c,
-                    len * sh.p,
-                    c,
-                    ob.as_mut_ptr().add(f0 * sh.p),
-                    fp as isize,
-                    1,
-                    true,
-                    Mat {
-                        ptr: w.as_ptr().add(t),
-                        rs: (c * kt) as isize,
-                        cs: kt as isize,
-                    },
-                    Mat {
-                        ptr: xb.as_ptr().add(g0 * sh.p),
-                        rs: fp as isize,
-                        cs: 1,
-                    },
-                );
-            }
-        }
-    }
+    // out_b[:, f0..f0+len] += W_t [C, C] · x_b[:, g0..g0+len]
+    let w_t = |t: usize| Mat {
+        ptr: w[t..].as_ptr(),
+        rs: (c * kt) as isize,
+        cs: kt as isize,
+    };
+    temporal_taps(sh, x, &mut out, temporal_column_split(sh), w_t, |t| {
+        sh.tap(t)
+    });
     out
 }
 
@@ -1183,19 +1141,23 @@ fn temporal_column_split(sh: &TemporalShape) -> Option<usize> {
 }
 
 /// `dst_b[:, d0·P + j] += A_t · src_b[:, s0·P + j]` for `j` in `0..len·P`, for every tap `t` with
-/// `span(t) = Some((d0, s0, len))` and every batch item, `A_t = lhs(t)` (`C × C`): the destination's columns
-/// cut into `parts` ranges (multiples of 16 floats, so no two threads share a cache line), each range's
-/// products in batch and tap order on one thread.
-fn temporal_taps_by_column(
+/// `span(t) = Some((d0, s0, len))` and every batch item, `A_t = lhs(t)` (`C × C`), in batch and tap order.
+///
+/// With `split = Some(parts)` ([`temporal_column_split`]) the destination's columns are cut into `parts`
+/// ranges (multiples of 16 floats, so no two threads share a cache line), each range's products on one
+/// thread with a single-threaded gemm; with `None`, one range and gemm's own parallelism. Either way each
+/// element's sum is in the same order.
+fn temporal_taps(
     sh: &TemporalShape,
     src: &[f32],
     dst: &mut [f32],
-    parts: usize,
+    split: Option<usize>,
     lhs: impl Fn(usize) -> Mat + Sync,
     span: impl Fn(usize) -> Option<(usize, usize, usize)> + Sync,
 ) {
     use rayon::prelude::*;
     let (c, fp, p) = (sh.c, sh.f * sh.p, sh.p);
+    let parts = split.unwrap_or(1);
     let edge = |j: usize| {
         if j == parts {
             fp
@@ -1204,7 +1166,7 @@ fn temporal_taps_by_column(
         }
     };
     let dst_p = SharedPtr(dst.as_mut_ptr());
-    (0..parts).into_par_iter().for_each(|j| {
+    let part = |j: usize| {
         let (a, b) = (edge(j), edge(j + 1));
         for bi in 0..sh.b {
             for t in 0..sh.kt {
@@ -1234,12 +1196,19 @@ fn temporal_taps_by_column(
                             rs: fp as isize,
                             cs: 1,
                         },
-                        Parallelism::None,
+                        match split {
+                            Some(_) => Parallelism::None,
+                            None => parallelism(c, hi - lo, c),
+                        },
                     );
                 }
             }
         }
-    });
+    };
+    match split {
+        Some(_) => (0..parts).into_par_iter().for_each(part),
+        None => part(0),
+    }
 }
 
 /// `dW[:, :, t] += dY_b[:, f0 + k0/P..] · x_b[:, g0 + k0/P..]ᵀ` over the products `k0..k1` of tap `t`'s
@@ -1356,53 +1325,27 @@ pub fn temporal_backward(
         Some(parts) => temporal_dw_parts(sh, x, dy, parts),
         None => vec![0.0f32; c * c * kt],
     };
-    let dx_split = temporal_column_split(sh);
-    if let (Some(parts), Some(dx)) = (dx_split, dx.as_mut()) {
-        // dx_b[:, g0..] += W_tᵀ · dY_b[:, f0..], each thread for its own columns of dx.
+    if let Some(dx) = dx.as_mut() {
+        // dx_b[:, g0..] += W_tᵀ [C(i), C(o)] · dY_b[:, f0..]
         let wt_t = |t: usize| Mat {
             ptr: w[t..].as_ptr(),
             rs: kt as isize,
             cs: (c * kt) as isize,
         };
-        temporal_taps_by_column(sh, dy, dx, parts, wt_t, |t| {
+        temporal_taps(sh, dy, dx, temporal_column_split(sh), wt_t, |t| {
             sh.tap(t).map(|(f0, g0, len)| (g0, f0, len))
         });
     }
-    for bi in 0..sh.b {
-        let xb = &x[bi * c * fp..][..c * fp];
-        let dyb = &dy[bi * c * fp..][..c * fp];
-        for t in 0..kt {
-            let Some((f0, g0, len)) = sh.tap(t) else {
-                continue;
-            };
-            if dw_split.is_none() {
+    if dw_split.is_none() {
+        for bi in 0..sh.b {
+            let xb = &x[bi * c * fp..][..c * fp];
+            let dyb = &dy[bi * c * fp..][..c * fp];
+            for t in 0..kt {
+                let Some((_, _, len)) = sh.tap(t) else {
+                    continue;
+                };
                 // SAFETY: the views stay inside batch item bi's x and dY and dW's tap t.
                 unsafe { temporal_dw_product(sh, xb, dyb, &mut dw, t, (0, len * sh.p), None) };
-            }
-            if let (None, Some(dx)) = (dx_split, dx.as_mut()) {
-                let dxb = &mut dx[bi * c * fp..][..c * fp];
-                // dx_b[:, g0..] += W_tᵀ [C(i), C(o)] · dY_b[:, f0..]
-                unsafe {
-                    mm(
-                        c,
-                        len * sh.p,
-                        c,
-                        dxb.as_mut_ptr().add(g0 * sh.p),
-                        fp as isize,
-                        1,
-                        true,
-                        Mat {
-                            ptr: w.as_ptr().add(t),
-                            rs: kt as isize,
-                            cs: (c * kt) as isize,
-                        },
-                        Mat {
-                            ptr: dyb.as_ptr().add(f0 * sh.p),
-                            rs: fp as isize,
-                            cs: 1,
-                        },
-                    );
-                }
             }
         }
     }

@@ -204,6 +204,22 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
     ))
 }
 
+/// `f(i)` for `i` in `0..count`, in order; on the pool's threads when `worth_it` (the work is large enough to
+/// pay for a fork) and the pool has more than one. Each value is computed by one thread, so the result does
+/// not depend on the thread count.
+pub(crate) fn map_indices<R: Send>(
+    count: usize,
+    worth_it: bool,
+    f: impl Fn(usize) -> R + Sync + Send,
+) -> Vec<R> {
+    use rayon::prelude::*;
+    if worth_it && rayon::current_num_threads() > 1 {
+        (0..count).into_par_iter().with_min_len(4).map(f).collect()
+    } else {
+        (0..count).map(f).collect()
+    }
+}
+
 /// Runs `f` in a rayon pool of `threads` threads: the kernels read the pool's size to choose their split, so
 /// the thread-count tests run each kernel this way.
 #[cfg(test)]

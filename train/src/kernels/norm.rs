@@ -13,6 +13,8 @@
 
 use rayon::prelude::*;
 
+use super::map_indices;
+
 /// Shape of a GroupNorm: `x [n, c, s]`, `groups` dividing `c`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct NormShape {
@@ -62,20 +64,6 @@ where
     }
 }
 
-/// `f(i)` for `i` in `0..count`, in order; in parallel when the whole norm is large enough to pay for it.
-/// Each value is computed by one thread, so the result does not depend on the thread count.
-fn map_indices<R, F>(sh: &NormShape, count: usize, f: F) -> Vec<R>
-where
-    R: Send,
-    F: Fn(usize) -> R + Sync + Send,
-{
-    if rayon::current_num_threads() > 1 && sh.len() >= PAR_MIN {
-        (0..count).into_par_iter().map(f).collect()
-    } else {
-        (0..count).map(f).collect()
-    }
-}
-
 /// `(y, mean, rstd)`: `y [n, c, s]`, and the per-`(n, g)` mean and `1/√(var + eps)` (biased
 /// variance), `[n·groups]` each.
 pub fn forward(
@@ -99,7 +87,7 @@ pub fn forward(
     let (cg, s, glen) = (sh.cg(), sh.s, sh.group_len());
     // Statistics first (two passes per group in f64: mean, then the centred sum of squares).
     // Each group's sums run on one thread in one order, so the statistics are the same bits at any thread count.
-    let stats: Vec<(f32, f32)> = map_indices(sh, sh.n * sh.groups, |i| {
+    let stats: Vec<(f32, f32)> = map_indices(sh.n * sh.groups, sh.len() >= PAR_MIN, |i| {
         let xg = &x[i * glen..][..glen];
         let d = glen.max(1) as f64;
         let mean = xg.iter().map(|v| f64::from(*v)).sum::<f64>() / d;
@@ -151,7 +139,7 @@ pub fn backward(
     );
     let (c, cg, s, glen) = (sh.c, sh.cg(), sh.s, sh.group_len());
     // Per (n, channel): Σ dy·x and Σ dy (each row summed on one thread, in one order).
-    let (ds, db): (Vec<f64>, Vec<f64>) = map_indices(sh, sh.n * c, |i| {
+    let (ds, db): (Vec<f64>, Vec<f64>) = map_indices(sh.n * c, sh.len() >= PAR_MIN, |i| {
         let (xr, gr) = (&x[i * s..][..s], &dy[i * s..][..s]);
         let (mut a, mut b) = (0.0f64, 0.0f64);
         for (xv, gv) in xr.iter().zip(gr) {
