@@ -130,6 +130,54 @@ fn main() {
                 black_box(cpu::spatial_backward(&sh, &x, &w, &dy, true));
             }),
         );
+        // The two algorithms side by side (the entry points above take Winograd for wide 3x3 stride-1 convs);
+        // GFLOP/s counts the direct conv's products, so they compare as speed.
+        if cpu::winograd::choose(&sh).is_some() {
+            let bl = cpu::Blocking::DEFAULT;
+            report(
+                "forward, im2col",
+                flop,
+                time(|| {
+                    black_box(cpu::spatial_forward_with(&sh, &x, &w, &bias, bl));
+                }),
+            );
+            report(
+                "backward, im2col",
+                2.0 * flop,
+                time(|| {
+                    black_box(cpu::spatial_backward_with(&sh, &x, &w, &dy, true, bl));
+                }),
+            );
+        }
+        if sh.s == 1 {
+            let sweep: Vec<usize> = std::env::var("WINO_BYTES")
+                .ok()
+                .map(|v| {
+                    v.split(',')
+                        .map(|b| b.parse::<usize>().expect("WINO_BYTES") << 10)
+                        .collect()
+                })
+                .unwrap_or_else(|| vec![cpu::winograd::DEFAULT_BYTES]);
+            for tf in [&cpu::winograd::F2, &cpu::winograd::F4] {
+                for &bytes in &sweep {
+                    println!("  block {} KiB", bytes >> 10);
+                    report(
+                        &format!("forward, Winograd F({0}x{0},3x3)", tf.m),
+                        flop,
+                        time(|| {
+                            black_box(cpu::winograd::forward(tf, &sh, &x, &w, Some(&bias), bytes));
+                        }),
+                    );
+                    report(
+                        &format!("backward (dx, dw), Winograd F({0}x{0},3x3)", tf.m),
+                        2.0 * flop,
+                        time(|| {
+                            black_box(cpu::winograd::backward(tf, &sh, &x, &w, &dy, true, bytes));
+                        }),
+                    );
+                }
+            }
+        }
         let ts = TemporalShape {
             b,
             c: co,

@@ -17,6 +17,8 @@
 
 use gemm::Parallelism;
 
+pub mod winograd;
+
 /// Shape of a spatial conv: `x [b, ci, f, h, w]`, weight `[co, ci, k, k]`, stride `s`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SpatialShape {
@@ -688,7 +690,12 @@ unsafe fn dx_block(
 
 /// Per-frame k×k conv (stride `s`, padding k/2): `[B, Ci, F, H, W]` → `[B, Co, F, Ho, Wo]`.
 /// The im2col matrix is built and multiplied one column block at a time ([`Blocking`]).
+/// The 3×3 stride-1 convs with many channels run Winograd's F(m×m, 3×3) instead ([`winograd::choose`]).
 pub fn spatial_forward(sh: &SpatialShape, x: &[f32], w: &[f32], bias: &[f32]) -> Vec<f32> {
+    if let Some(tf) = winograd::choose(sh) {
+        assert_eq!(bias.len(), sh.co, "spatial conv: bias length");
+        return winograd::forward(tf, sh, x, w, Some(bias), winograd::DEFAULT_BYTES);
+    }
     spatial_forward_with(sh, x, w, bias, Blocking::DEFAULT)
 }
 
@@ -842,7 +849,8 @@ fn flipped_kernel(sh: &SpatialShape, w: &[f32]) -> Vec<f32> {
 ///   gemm has to pack is then `dY`, 9·Ci/Co times smaller than `cols`), block by block;
 /// - `dx` for stride 1 is the "full" correlation of `dY` with the flipped kernel:
 ///   `dx_b = W̃ · im2col(dY_b)` with `W̃[i, (o, ey, ex)] = W[o, i, k−1−ey, k−1−ex]` (a long-K
-///   gemm, no scatter); for stride > 1 it is `col2im(Wᵀ · dY_b)`.
+///   gemm, no scatter); for stride > 1 it is `col2im(Wᵀ · dY_b)`;
+/// - the 3×3 stride-1 convs with many channels take Winograd's adjoint ([`winograd::backward`]).
 pub fn spatial_backward(
     sh: &SpatialShape,
     x: &[f32],
@@ -850,6 +858,10 @@ pub fn spatial_backward(
     dy: &[f32],
     need_dx: bool,
 ) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
+    if let Some(tf) = winograd::choose(sh) {
+        let (dx, dw) = winograd::backward(tf, sh, x, w, dy, need_dx, winograd::DEFAULT_BYTES);
+        return (dx, dw, bias_grad(dy, sh.b, sh.co, sh.n_out()));
+    }
     spatial_backward_with(sh, x, w, dy, need_dx, Blocking::DEFAULT)
 }
 
