@@ -10,8 +10,11 @@
 //! im2col; among them every conv of a 32- or 64-channel model, so the runs of the test fixtures, saved by
 //! older versions, still resume to their own figures bit for bit. Speed: docs/benchmarks.md#history-winograd.
 //!
-//! Accuracy: both paths round in f32; against im2col the largest difference is a few 1e-6 of the largest
-//! output for F(4×4) and under 1e-6 for F(2×2) (the tests below), well inside what training notices.
+//! Accuracy: both paths round in f32. Against im2col the largest difference, relative to the largest
+//! output or gradient, measured in the tests below: about 1e-6 for F(2×2) and up to 1e-5 for F(4×4) (forward,
+//! dx and dW, up to 128 channels at 32×32).
+//! The Bridge preset's wider convs (160–1280 channels) were not compared element by element; the rounding of
+//! a sum over more channels grows as it does on the im2col path.
 //!
 //! The algorithm, per frame, with `d` an input tile, `g` a 3×3 kernel and the constant matrices
 //! `Bᵀ (α×α)`, `G (α×3)`, `Aᵀ (m×α)`, `α = m + 2`:
@@ -26,10 +29,11 @@
 //! `dU[ξ] = dM[ξ] · V[ξ]ᵀ`, `dW[o,c] = Gᵀ · dU[o,c] · G`; `dx` is the forward of `dY` with the flipped kernel
 //! (as in the im2col path).
 //!
-//! Threads: the tiles are cut into blocks whose transformed input fits the L2/L3 caches, and each block runs
-//! in three phases: the input transforms split by channel, the α² gemms split by `ξ` (each single-threaded),
-//! the output transforms split by output channel. Every value is computed by one thread in a fixed order,
-//! so the results are the same bits at any thread count; `dU` sums the blocks in block order.
+//! Threads: the tiles are cut into blocks of a fixed size (chosen for the gemms' speed, [`BLOCK_BYTES`]), and
+//! each block runs in three phases: the input transforms split by channel, the α² gemms split by `ξ` (each
+//! single-threaded), the output transforms split by output channel. Every value is computed by one thread in
+//! a fixed order and the blocks do not depend on the thread count, so the results are the same bits at any
+//! thread count; `dU` sums the blocks in block order. (Another block size rounds differently.)
 
 use super::{Mat, SharedPtr, SpatialShape, mm_with};
 use gemm::Parallelism;
@@ -253,19 +257,40 @@ fn combine(dst: &mut [f32], coef: &[f32], src: &[f32], stride: usize) {
     }
 }
 
+/// Where a transform writes: `β²` planes of `n` floats, `stride` floats apart from `ptr`. A pointer rather
+/// than a slice because the tasks of one transform write interleaved planes of one buffer (channel `c`'s
+/// rows of every plane), and a `&mut` view of the whole buffer in each task would alias.
+#[derive(Clone, Copy)]
+struct Planes {
+    ptr: *mut f32,
+    stride: usize,
+}
+
+impl Planes {
+    /// The planes of a buffer of one's own, `stride` apart.
+    fn of(buf: &mut [f32], stride: usize) -> Self {
+        Planes {
+            ptr: buf.as_mut_ptr(),
+            stride,
+        }
+    }
+}
+
 /// The 2-D transform `out[r·β + s] = Σ_{i,j} L[r][i] · inp[i·γ + j] · L[s][j]` (`L` is `β × γ`, row-major)
 /// of `n` tiles at once: `inp` holds `γ²` planes of `n` values `in_stride` floats apart, `out` gets `β²`
-/// planes `out_stride` apart; `tmp` has room for `β·γ·n`.
+/// planes; `tmp` has room for `β·γ·n`.
+///
+/// # Safety
+/// `out` addresses `β²` planes of `n` valid floats that nobody else reads or writes meanwhile.
 #[allow(clippy::too_many_arguments)]
-fn transform2d(
+unsafe fn transform2d(
     l: &[f32],
     (beta, gamma): (usize, usize),
     inp: &[f32],
     in_stride: usize,
     n: usize,
     tmp: &mut [f32],
-    out: &mut [f32],
-    out_stride: usize,
+    out: Planes,
 ) {
     // tmp[r][j] = Σ_i L[r][i] · inp[i][j]  (planes of n values)
     for r in 0..beta {
@@ -282,7 +307,10 @@ fn transform2d(
     // out[r][s] = Σ_j L[s][j] · tmp[r][j]
     for r in 0..beta {
         for s in 0..beta {
-            let dst = &mut out[(r * beta + s) * out_stride..][..n];
+            // SAFETY: plane r·β + s of `out`, this call's alone (the caller's contract).
+            let dst = unsafe {
+                std::slice::from_raw_parts_mut(out.ptr.add((r * beta + s) * out.stride), n)
+            };
             combine(dst, &l[s * gamma..][..gamma], &tmp[r * gamma * n..], n);
         }
     }
@@ -360,8 +388,11 @@ fn input_transform(
 ) {
     let (a, n) = (tf.a, blk.1);
     let plane = grid.f * grid.h * grid.w;
+    assert!(
+        v.len() >= a * a * channels * n,
+        "winograd: room for the block's V"
+    );
     let vp = SharedPtr(v.as_mut_ptr());
-    let v_len = v.len();
     for_each_index(channels, |c| {
         let mut d = super::Scratch::new(a * a * n);
         let mut tmp = super::Scratch::new(a * a * n);
@@ -376,19 +407,13 @@ fn input_transform(
             &mut d,
             &mut prow,
         );
-        // SAFETY: channel c writes only V[ξ][c][..n] for every ξ, which no other channel's task writes; the
-        // view spans the whole buffer so the strided planes are inside it.
-        let v = unsafe { std::slice::from_raw_parts_mut({ &vp }.0, v_len) };
-        transform2d(
-            tf.bt,
-            (a, a),
-            &d,
-            n,
-            n,
-            &mut tmp,
-            &mut v[c * n..],
-            channels * n,
-        );
+        let out = Planes {
+            ptr: { &vp }.0.wrapping_add(c * n),
+            stride: channels * n,
+        };
+        // SAFETY: channel c writes only V[ξ][c][..n] of every plane ξ, which no other task touches; the α²
+        // planes of `channels · n` floats are inside `v` (asserted above).
+        unsafe { transform2d(tf.bt, (a, a), &d, n, n, &mut tmp, out) };
     });
 }
 
@@ -406,8 +431,11 @@ fn output_adjoint(
     let plane = grid.f * grid.h * grid.w;
     // A = (Aᵀ)ᵀ, α × m.
     let amat: Vec<f32> = (0..a * m).map(|i| tf.at[(i % m) * a + i / m]).collect();
+    assert!(
+        dm.len() >= a * a * channels * n,
+        "winograd: room for the block's dM"
+    );
     let dp = SharedPtr(dm.as_mut_ptr());
-    let dm_len = dm.len();
     for_each_index(channels, |o| {
         let mut d = super::Scratch::new(m * m * n);
         let mut tmp = super::Scratch::new(a * m * n);
@@ -422,18 +450,12 @@ fn output_adjoint(
             &mut d,
             &mut prow,
         );
+        let out = Planes {
+            ptr: { &dp }.0.wrapping_add(o * n),
+            stride: channels * n,
+        };
         // SAFETY: as in `input_transform`, channel o writes only its own rows of every plane.
-        let dm = unsafe { std::slice::from_raw_parts_mut({ &dp }.0, dm_len) };
-        transform2d(
-            &amat,
-            (a, m),
-            &d,
-            n,
-            n,
-            &mut tmp,
-            &mut dm[o * n..],
-            channels * n,
-        );
+        unsafe { transform2d(&amat, (a, m), &d, n, n, &mut tmp, out) };
     });
 }
 
@@ -458,16 +480,18 @@ unsafe fn output_transform(
         let mut tmp = super::Scratch::new(m * a * n);
         let mut y = super::Scratch::new(m * m * n);
         let mut orow = super::Scratch::new(grid.tw * m);
-        transform2d(
-            tf.at,
-            (m, a),
-            &mblk[o * n..],
-            channels * n,
-            n,
-            &mut tmp,
-            &mut y,
-            n,
-        );
+        // SAFETY: `y` is this task's own, m² planes of n.
+        unsafe {
+            transform2d(
+                tf.at,
+                (m, a),
+                &mblk[o * n..],
+                channels * n,
+                n,
+                &mut tmp,
+                Planes::of(&mut y, n),
+            )
+        };
         let b = bias.map_or(0.0, |b| b[o]);
         // SAFETY: channel o's plane of the output, tiles t0..t0+n: pixels no other task writes.
         let out = unsafe { std::slice::from_raw_parts_mut({ &yp }.0.add(o * plane), plane) };
@@ -494,9 +518,8 @@ unsafe fn output_transform(
 /// output channel; each channel's `Ci` kernels are transformed together (one plane per kernel tap).
 fn weight_transform(tf: &Tiles, co: usize, ci: usize, w: &[f32]) -> Vec<f32> {
     let a = tf.a;
-    let mut u = Vec::<f32>::with_capacity(a * a * co * ci);
+    let mut u = vec![0.0f32; a * a * co * ci];
     let up = SharedPtr(u.as_mut_ptr());
-    let u_len = u.capacity();
     for_each_index(co, |o| {
         // taps[k][c] = w[o][c][k]
         let mut taps = vec![0.0f32; 9 * ci];
@@ -506,22 +529,13 @@ fn weight_transform(tf: &Tiles, co: usize, ci: usize, w: &[f32]) -> Vec<f32> {
             }
         }
         let mut tmp = vec![0.0f32; a * 3 * ci];
-        // SAFETY: output channel o writes only U[ξ][o][..] for every ξ (all of them: transform2d writes
-        // every element of its α² output rows).
-        let u = unsafe { std::slice::from_raw_parts_mut({ &up }.0, u_len) };
-        transform2d(
-            tf.g,
-            (a, 3),
-            &taps,
-            ci,
-            ci,
-            &mut tmp,
-            &mut u[o * ci..],
-            co * ci,
-        );
+        let out = Planes {
+            ptr: { &up }.0.wrapping_add(o * ci),
+            stride: co * ci,
+        };
+        // SAFETY: output channel o writes only U[ξ][o][..] of every plane ξ, inside `u`.
+        unsafe { transform2d(tf.g, (a, 3), &taps, ci, ci, &mut tmp, out) };
     });
-    // SAFETY: every (ξ, o) row was written above.
-    unsafe { u.set_len(u_len) };
     u
 }
 
@@ -533,16 +547,18 @@ fn weight_adjoint(tf: &Tiles, co: usize, ci: usize, du: &[f32]) -> Vec<f32> {
     let rows = crate::kernels::map_indices(co, rayon::current_num_threads() > 1, |o| {
         let mut taps = vec![0.0f32; 9 * ci];
         let mut tmp = vec![0.0f32; 3 * a * ci];
-        transform2d(
-            &gt,
-            (3, a),
-            &du[o * ci..],
-            co * ci,
-            ci,
-            &mut tmp,
-            &mut taps,
-            ci,
-        );
+        // SAFETY: `taps` is this task's own, 9 planes of ci.
+        unsafe {
+            transform2d(
+                &gt,
+                (3, a),
+                &du[o * ci..],
+                co * ci,
+                ci,
+                &mut tmp,
+                Planes::of(&mut taps, ci),
+            )
+        };
         let mut row = vec![0.0f32; ci * 9];
         for c in 0..ci {
             for k in 0..9 {
@@ -614,7 +630,8 @@ pub fn forward(
     let mut v = super::Scratch::new(aa * sh.ci * widest);
     let mut mblk = super::Scratch::new(aa * sh.co * widest);
     let (x_per_b, y_per_b) = (sh.ci * grid.f * sh.h * sh.w, sh.co * grid.f * sh.h * sh.w);
-    let mut out = Vec::<f32>::with_capacity(sh.out_len());
+    // Zeroed (lazily, for a large buffer) so the tasks' plane views are of initialised memory.
+    let mut out = vec![0.0f32; sh.out_len()];
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         for &(t0, t1) in &block_list {
@@ -635,8 +652,6 @@ pub fn forward(
             }
         }
     }
-    // SAFETY: the tiles of every block of every batch item cover each output pixel of every channel once.
-    unsafe { out.set_len(sh.out_len()) };
     out
 }
 
@@ -655,6 +670,12 @@ pub fn backward(
         dy.len(),
         sh.out_len(),
         "winograd conv backward: gradient length"
+    );
+    assert_eq!(x.len(), sh.x_len(), "winograd conv backward: input length");
+    assert_eq!(
+        w.len(),
+        sh.co * sh.ci * 9,
+        "winograd conv backward: weight length"
     );
     let grid = Grid::new(sh, tf);
     let block_list = blocks_of(sh, tf, &grid, bytes);
@@ -821,11 +842,11 @@ mod tests {
     /// Block sizes: one tile per block, a few tiles, the default (one block at these sizes).
     const BYTES: [usize; 3] = [1, 4 * 36 * 8 * 5, DEFAULT_BYTES];
 
-    // Largest |Winograd − im2col| over the largest |im2col| output, measured (values in [−0.5, 0.5)): 8e-7
+    // Largest |Winograd − im2col| over the largest |im2col| value, measured (values in [−0.5, 0.5)): 8e-7
     // for F(2×2) and 4.7e-6 for F(4×4) on these shapes (F(4×4)'s transforms have entries up to 8 and 1/24,
-    // so its rounding is larger), 5.7e-6 for F(4×4) on the 128-channel shape below. Both paths round in
-    // f32; the bound leaves room for other shapes and compilers.
-    const TOL: f64 = 2e-5;
+    // so its rounding is larger), up to 1.0e-5 for F(4×4) on the 128-channel shape below. Both paths round
+    // in f32; the bound leaves room for other CPUs' gemm kernels.
+    const TOL: f64 = 3e-5;
 
     #[test]
     fn winograd_forward_matches_the_im2col_conv() {
@@ -981,7 +1002,43 @@ mod tests {
         assert!(rel_err(&y, &im2col) < TOL);
         let (dx, dw, db) = super::super::spatial_backward(&wide, &x, &w, &dy, true);
         let (wdx, wdw) = backward(&F4, &wide, &x, &w, &dy, true, DEFAULT_BYTES);
-        assert_eq!((dx, dw), (wdx, wdw));
+        assert_eq!((&dx, &dw), (&wdx, &wdw));
+        // Accuracy at this width, both algorithms, one block per batch item and blocks of 32 tiles (4 per
+        // item for F(4×4), 16 for F(2×2)), dW summed over 2·2·32·32 pixels. Measured: F(4×4) 1.0e-5 forward,
+        // 8.6e-6 dx, 3.4e-6 and 7.6e-6 dW; F(2×2) at most 1.0e-6.
+        let (want_dx, want_dw, _) = super::super::spatial_backward_with(
+            &wide,
+            &x,
+            &w,
+            &dy,
+            true,
+            super::super::Blocking::DEFAULT,
+        );
+        let want_dx = want_dx.expect("dx requested");
+        for tf in [&F2, &F4] {
+            for bytes in [4 * tf.a * tf.a * MIN_CHANNELS * 32, DEFAULT_BYTES] {
+                let got = forward(tf, &wide, &x, &w, Some(&bias), bytes);
+                let e = rel_err(&got, &im2col);
+                assert!(
+                    e < TOL,
+                    "F({}) bytes {bytes}: forward relative error {e}",
+                    tf.m
+                );
+                let (gdx, gdw) = backward(tf, &wide, &x, &w, &dy, true, bytes);
+                let e_dx = rel_err(&gdx.expect("dx requested"), &want_dx);
+                let e_dw = rel_err(&gdw, &want_dw);
+                assert!(
+                    e_dx < TOL,
+                    "F({}) bytes {bytes}: dx relative error {e_dx}",
+                    tf.m
+                );
+                assert!(
+                    e_dw < TOL,
+                    "F({}) bytes {bytes}: dw relative error {e_dw}",
+                    tf.m
+                );
+            }
+        }
         assert_eq!(
             db,
             super::super::bias_grad(&dy, wide.b, wide.co, wide.n_out())
