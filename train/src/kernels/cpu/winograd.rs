@@ -376,8 +376,56 @@ fn gather(
     }
 }
 
-/// `V[ξ][c][j] = (Bᵀ d B)[ξ]` for the tiles `t0..t0+n` of batch item `xb [C, F, H, W]`; `v` has
-/// `α² · channels · n` floats. Split by channel over the pool's threads.
+/// `out[ξ][c][j] = (L · patch · Lᵀ)[ξ]` for the tiles `t0..t0+n` of batch item `src [C, F, H, W]`, where
+/// `patch` is channel `c`'s `side × side` patch of tile `j` at offset `off` (zero outside the frame) and `L`
+/// is `α × side`; `out` has `α² · channels · n` floats. Split by channel over the pool's threads.
+///
+/// Two uses: the input transform `V = Bᵀ d B` (`L = Bᵀ`, patches of side α at offset 1) and the adjoint of
+/// the output transform `dM = A · dY · Aᵀ` (`L = A`, the m × m output tiles at offset 0).
+#[allow(clippy::too_many_arguments)]
+fn transform_tiles(
+    tf: &Tiles,
+    l: &[f32],
+    (side, off): (usize, usize),
+    grid: &Grid,
+    channels: usize,
+    src: &[f32],
+    blk: (usize, usize),
+    out: &mut [f32],
+) {
+    let (a, n) = (tf.a, blk.1);
+    let plane = grid.f * grid.h * grid.w;
+    assert_eq!(l.len(), a * side, "winograd: an α × side transform");
+    assert!(
+        out.len() >= a * a * channels * n,
+        "winograd: room for the block's transformed tiles"
+    );
+    let op = SharedPtr(out.as_mut_ptr());
+    for_each_index(channels, |c| {
+        let mut d = super::Scratch::new(side * side * n);
+        let mut tmp = super::Scratch::new(a * side * n);
+        let mut prow = super::Scratch::new(grid.tw * tf.m + side);
+        gather(
+            grid,
+            tf.m,
+            side,
+            off,
+            &src[c * plane..][..plane],
+            blk,
+            &mut d,
+            &mut prow,
+        );
+        let planes = Planes {
+            ptr: { &op }.0.wrapping_add(c * n),
+            stride: channels * n,
+        };
+        // SAFETY: channel c writes only out[ξ][c][..n] of every plane ξ, which no other task touches; the α²
+        // planes of `channels · n` floats are inside `out` (asserted above).
+        unsafe { transform2d(l, (a, side), &d, n, n, &mut tmp, planes) };
+    });
+}
+
+/// `V[ξ][c][j] = (Bᵀ d B)[ξ]` for the tiles of `blk` of batch item `xb [C, F, H, W]`.
 fn input_transform(
     tf: &Tiles,
     grid: &Grid,
@@ -386,39 +434,11 @@ fn input_transform(
     blk: (usize, usize),
     v: &mut [f32],
 ) {
-    let (a, n) = (tf.a, blk.1);
-    let plane = grid.f * grid.h * grid.w;
-    assert!(
-        v.len() >= a * a * channels * n,
-        "winograd: room for the block's V"
-    );
-    let vp = SharedPtr(v.as_mut_ptr());
-    for_each_index(channels, |c| {
-        let mut d = super::Scratch::new(a * a * n);
-        let mut tmp = super::Scratch::new(a * a * n);
-        let mut prow = super::Scratch::new(grid.tw * tf.m + a);
-        gather(
-            grid,
-            tf.m,
-            a,
-            1,
-            &xb[c * plane..][..plane],
-            blk,
-            &mut d,
-            &mut prow,
-        );
-        let out = Planes {
-            ptr: { &vp }.0.wrapping_add(c * n),
-            stride: channels * n,
-        };
-        // SAFETY: channel c writes only V[ξ][c][..n] of every plane ξ, which no other task touches; the α²
-        // planes of `channels · n` floats are inside `v` (asserted above).
-        unsafe { transform2d(tf.bt, (a, a), &d, n, n, &mut tmp, out) };
-    });
+    transform_tiles(tf, tf.bt, (tf.a, 1), grid, channels, xb, blk, v);
 }
 
-/// `dM[ξ][o][j] = (A · dY_tile · Aᵀ)[ξ]` for the tiles `t0..t0+n` of `dyb [Co, F, H, W]` (the adjoint of the
-/// output transform; outside the frame dY is zero). Split by channel.
+/// `dM[ξ][o][j] = (A · dY_tile · Aᵀ)[ξ]` for the tiles of `blk` of `dyb [Co, F, H, W]`: the adjoint of the
+/// output transform (outside the frame dY is zero).
 fn output_adjoint(
     tf: &Tiles,
     grid: &Grid,
@@ -427,36 +447,10 @@ fn output_adjoint(
     blk: (usize, usize),
     dm: &mut [f32],
 ) {
-    let (a, m, n) = (tf.a, tf.m, blk.1);
-    let plane = grid.f * grid.h * grid.w;
     // A = (Aᵀ)ᵀ, α × m.
+    let (a, m) = (tf.a, tf.m);
     let amat: Vec<f32> = (0..a * m).map(|i| tf.at[(i % m) * a + i / m]).collect();
-    assert!(
-        dm.len() >= a * a * channels * n,
-        "winograd: room for the block's dM"
-    );
-    let dp = SharedPtr(dm.as_mut_ptr());
-    for_each_index(channels, |o| {
-        let mut d = super::Scratch::new(m * m * n);
-        let mut tmp = super::Scratch::new(a * m * n);
-        let mut prow = super::Scratch::new(grid.tw * m + m);
-        gather(
-            grid,
-            m,
-            m,
-            0,
-            &dyb[o * plane..][..plane],
-            blk,
-            &mut d,
-            &mut prow,
-        );
-        let out = Planes {
-            ptr: { &dp }.0.wrapping_add(o * n),
-            stride: channels * n,
-        };
-        // SAFETY: as in `input_transform`, channel o writes only its own rows of every plane.
-        unsafe { transform2d(&amat, (a, m), &d, n, n, &mut tmp, out) };
-    });
+    transform_tiles(tf, &amat, (m, 0), grid, channels, dyb, blk, dm);
 }
 
 /// `Y[o][tile] = Aᵀ · M[·][o][j] · A (+ bias[o])`, written into `yb [Co, F, H, W]` (clipped to the frame).
