@@ -16,7 +16,7 @@ case "$profile" in
   *) echo "usage: $0 [release|dev]" >&2; exit 2 ;;
 esac
 # The same features as CI's test build, so that a dev kit reuses that build.
-features="avdc-ingest/ffmpeg,avdc-train/vulkan"
+features="avdc/ffmpeg,avdc-train/vulkan"
 rm -rf "$kit" && mkdir -p "$kit"
 if [ "$profile" = release ]; then
   cargo build --release --workspace --features "$features" --bin avdc-train

@@ -358,8 +358,18 @@ fn broken_lerobot_metadata_is_an_error_naming_the_file() {
         assert!(!r.stderr.contains("`videos`"), "{}", r.stderr);
         assert_eq!(leftovers(&out), (vec![], false));
     }
-    // Values that parse but cannot be right: the dataset is a reject naming the file and the key, and since it
-    // was the only input, exit 4 with nothing written.
+}
+
+/// Values that parse but cannot be right: the dataset is a reject naming the file and the key, and since it was
+/// the only input, exit 4 with nothing written. The LeRobot reader needs ffmpeg before it reads any metadata
+/// (without it the run stops at once with exit 1, `without_ffmpeg_a_video_input_says_ffmpeg_is_needed`), so
+/// this test is compiled only with the `ffmpeg` feature, which `.ci/run` turns on after installing ffmpeg.
+#[cfg(feature = "ffmpeg")]
+#[test]
+fn lerobot_metadata_values_that_cannot_be_right_reject_the_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let c = Corpus::of("lerobot-v21-sample", "", tmp.path());
+    let out = tmp.path().join("ds");
     let info: serde_json::Value = serde_json::from_slice(
         &std::fs::read(shared_data("lerobot-v21-sample").join("meta/info.json")).unwrap(),
     )
