@@ -763,6 +763,13 @@ fn a_run_moves_between_devices_and_continues() {
         on_gpu,
         "device memory is reported on a GPU only: {t}"
     );
+    // A GPU takes the whole batch in each kernel: the batch of 2 is not split into per-thread replicas there.
+    let train_replicas = r["runs"][0][1]["train_replicas"].as_u64();
+    if on_gpu {
+        assert_eq!(train_replicas, Some(1), "{t}");
+    } else {
+        assert!(train_replicas.is_some_and(|n| (1..=2).contains(&n)), "{t}");
+    }
 }
 
 /// A Vulkan device that cannot be opened is an error (exit 1) that names what to install, not a panic: here

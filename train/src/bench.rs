@@ -255,7 +255,7 @@ pub fn bench(
     let mut sample_replicas = 1;
     for _ in 0..sample_repeats.max(1) {
         let t0 = Instant::now();
-        let split = crate::parallel::BatchSplit::new(sample_batch, || {
+        let split = crate::parallel::BatchSplit::new(sample_batch, device, || {
             crate::denoise::CachingDenoiser::new(&eval_model)
         });
         sample_replicas = split.replicas();

@@ -97,6 +97,19 @@ pub fn open(name: &str) -> Result<(Device, DeviceInfo), DeviceError> {
     ))
 }
 
+/// Whether `device` is the CPU backend (flex, with or without autodiff). Only there is a batch split into
+/// per-thread replicas ([`crate::parallel`]); a GPU takes the whole batch in every kernel.
+pub fn is_cpu(device: &Device) -> bool {
+    match device.as_dispatch() {
+        burn::backend::DispatchDevice::Flex(_) => true,
+        burn::backend::DispatchDevice::Autodiff(inner) => {
+            matches!(**inner, burn::backend::DispatchDevice::Flex(_))
+        }
+        #[allow(unreachable_patterns)]
+        _ => false,
+    }
+}
+
 /// [`open`] for each device of a `--devices` list (checked with [`check_device_list`]).
 pub fn open_list(names: &[String]) -> Result<Vec<(Device, DeviceInfo)>, DeviceError> {
     check_device_list(names)?;

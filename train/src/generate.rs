@@ -32,7 +32,7 @@ pub fn generate(
     let shape = [b, 3 * frames, h, w];
     // The text conditioning is computed once, not at every denoising step (same result); the batch is split
     // over replicas, one per thread (`crate::parallel`).
-    let model = &crate::parallel::BatchSplit::new(b, || CachingDenoiser::new(model));
+    let model = &crate::parallel::BatchSplit::new(b, device, || CachingDenoiser::new(model));
     let out = diffusion.sample(model, shape, xc, tokens, guidance, steps, &mut rng, false)?;
     let v = out
         .out

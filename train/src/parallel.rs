@@ -15,7 +15,8 @@
 //! rayon pool of `T/R` threads (the first `T mod R` get one more). Inside such a pool
 //! `rayon::current_num_threads()` is its size, so gemm, burn-flex and the fused kernels parallelise only
 //! within that budget, and never oversubscribe the cores. A batch of one on many threads (the Bridge step
-//! at batch 1) is one replica with every thread: then the kernels' own parallelism is what there is.
+//! at batch 1) is one replica with every thread: then the kernels' own parallelism is what there is. This is
+//! the CPU's grain only: on a GPU the whole batch is one replica, since a GPU runs the batch in each kernel.
 //!
 //! What it changes numerically: nothing but the order of float sums. The loss of a batch is the mean over its
 //! samples of each sample's mean, so with slices of `n_r` samples it is `Σ_r (n_r / B)·loss_r`, and the
@@ -33,7 +34,7 @@ use std::sync::{Arc, Mutex, OnceLock};
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::GradientsParams;
-use burn::tensor::{Int, Tensor};
+use burn::tensor::{Device, Int, Tensor};
 
 use crate::diffusion::Denoiser;
 
@@ -99,10 +100,22 @@ pub struct Split {
     pools: Option<PoolSet>,
 }
 
+/// The threads a batch on `device` is split over: the calling pool's on the CPU, one on a GPU. A GPU runs the
+/// whole batch in each kernel; replicas there would only shrink every kernel, enqueue from several threads at
+/// once and compile each kernel again for the smaller shape.
+fn threads_for(device: &Device) -> usize {
+    if crate::device::is_cpu(device) {
+        rayon::current_num_threads()
+    } else {
+        1
+    }
+}
+
 impl Split {
-    /// The split of a batch of `batch` at the calling pool's thread count.
-    pub fn for_batch(batch: usize) -> Split {
-        Self::with_threads(batch, rayon::current_num_threads())
+    /// The split of a batch of `batch` on `device`: at the calling pool's thread count on the CPU, one
+    /// replica on a GPU.
+    pub fn for_batch(batch: usize, device: &Device) -> Split {
+        Self::with_threads(batch, threads_for(device))
     }
 
     /// The split of a batch of `batch` over `threads` threads (`R = min(batch, threads)` replicas).
@@ -225,9 +238,10 @@ pub struct BatchSplit<D> {
 }
 
 impl<D: Denoiser + Send> BatchSplit<D> {
-    /// Up to `min(batch, threads)` denoisers made by `make`, at the calling pool's thread count.
-    pub fn new(batch: usize, make: impl Fn() -> D) -> Self {
-        let threads = rayon::current_num_threads();
+    /// Up to `min(batch, threads)` denoisers made by `make`, at the calling pool's thread count on the CPU
+    /// (one on a GPU: [`Split::for_batch`]).
+    pub fn new(batch: usize, device: &Device, make: impl Fn() -> D) -> Self {
+        let threads = threads_for(device);
         Self {
             parts: (0..replicas_for(batch, threads))
                 .map(|_| Mutex::new(make()))

@@ -23,7 +23,7 @@ pub mod cpu;
 pub mod norm;
 
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Backend, DispatchDevice, backend_extension};
+use burn::backend::{Backend, backend_extension};
 use burn::tensor::{DType, Device, Tensor};
 
 /// The fused kernels of the CPU path: the factorized convs, SiLU, GroupNorm, the Adam step and the gradient
@@ -115,15 +115,7 @@ pub trait FusedOps: Backend {
 
 /// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
 pub fn is_supported(device: &Device, dtype: DType) -> bool {
-    if dtype != DType::F32 {
-        return false;
-    }
-    match device.as_dispatch() {
-        DispatchDevice::Flex(_) => true,
-        DispatchDevice::Autodiff(inner) => matches!(**inner, DispatchDevice::Flex(_)),
-        #[allow(unreachable_patterns)]
-        _ => false,
-    }
+    dtype == DType::F32 && crate::device::is_cpu(device)
 }
 
 /// Per-frame k×k conv, padding k/2, spatial stride `stride`:

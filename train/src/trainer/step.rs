@@ -65,7 +65,7 @@ pub fn loss_and_grads(
     let split = if parallel {
         Split::over_devices(b, devices.len())
     } else {
-        Split::for_batch(b)
+        Split::for_batch(b, &x.device())
     };
     if split.replicas() == 1 {
         let losses = diffusion.training_loss(model, x, x_cond, tokens, rng)?;
