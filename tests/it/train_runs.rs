@@ -670,17 +670,58 @@ fn two_devices_train_like_one_and_a_run_resumes_on_any_device_count() {
 ///
 /// The model is the small one with two levels (`model.channel_mult=[1,2]`): every distinct kernel costs lavapipe,
 /// CI's software Vulkan device, one to two seconds to compile, and a third level adds its own set.
+/// [`small_sets`] with the model, frames and batch of the golden UNet fixture (`unet-tiny/meta.json`:
+/// `unet_config` and `data.B`, `data.F`) and a random text encoder as wide as its task tokens. On a GPU the
+/// device-move test then runs the kernels, at the shapes, that the golden tests ran before it: lavapipe spends
+/// seconds to a minute compiling each one, mostly the autotuner's matmul candidates, and keeps them in Mesa's
+/// cache for later processes (docs/gpu.md).
+fn golden_unet_sets() -> Vec<String> {
+    let path = avdc_testdata::golden("unet-tiny/meta.json");
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).expect("meta.json is JSON");
+    let (c, d) = (&meta["unet_config"], &meta["data"]);
+    let mut sets = Vec::new();
+    for key in [
+        "image_size",
+        "model_channels",
+        "channel_mult",
+        "num_res_blocks",
+        "attention_resolutions",
+        "num_head_channels",
+    ] {
+        assert!(!c[key].is_null(), "{}: unet_config.{key}", path.display());
+        sets.push(format!("model.{key}={}", c[key]));
+    }
+    let num = |v: &serde_json::Value, what: &str| {
+        v.as_u64()
+            .unwrap_or_else(|| panic!("{}: {what}", path.display()))
+    };
+    sets.push(format!(
+        "model.sample_per_seq={}",
+        num(&d["F"], "data.F") + 1
+    ));
+    sets.push(format!("train.batch_size={}", num(&d["B"], "data.B")));
+    sets.push(format!(
+        "text.width={}",
+        num(&c["task_token_channels"], "unet_config.task_token_channels")
+    ));
+    let key = |s: &str| s.split('=').next().unwrap_or_default().to_string();
+    let ours: Vec<String> = sets.iter().map(|s| key(s)).collect();
+    let mut all: Vec<String> = small_sets()
+        .into_iter()
+        .filter(|s| !ours.contains(&key(s)))
+        .collect();
+    all.extend(sets);
+    all
+}
+
 #[test]
 fn a_run_moves_between_devices_and_continues() {
     // The device of the golden tests of avdc-train: `AVDC_TEST_DEVICE`, the CPU when unset.
     let dev = avdc_testdata::test_device();
     let on_gpu = avdc_testdata::test_device_is_gpu();
     let tmp = tempfile::tempdir().unwrap();
-    let mut model_sets = small_sets();
-    model_sets.extend([
-        "model.channel_mult=[1,2]".to_string(),
-        "model.attention_resolutions=[2]".to_string(),
-    ]);
+    let model_sets = golden_unet_sets();
     let base = |dir: &Path, steps: u64, device: &str| {
         let mut a = args(&["--config"]);
         a.extend([p(&tiny_preset()), "--run".into(), p(dir), "--resume".into()]);
@@ -739,12 +780,17 @@ fn a_run_moves_between_devices_and_continues() {
 
     // The benchmark runs there (the training's shapes, so a GPU reuses its compiled kernels) and reports the
     // device.
+    let batch = model_sets
+        .iter()
+        .find_map(|s| s.strip_prefix("train.batch_size="))
+        .expect("the golden batch")
+        .to_string();
     let mut a = args(&["bench", "--config"]);
     a.push(p(&tiny_preset()));
     a.extend(set_args(&model_sets));
     a.extend(args(&[
         "--batch",
-        "2",
+        &batch,
         "--steps",
         "1",
         "--sample-steps",
@@ -763,12 +809,13 @@ fn a_run_moves_between_devices_and_continues() {
         on_gpu,
         "device memory is reported on a GPU only: {t}"
     );
-    // A GPU takes the whole batch in each kernel: the batch of 2 is not split into per-thread replicas there.
+    // A GPU takes the whole batch in each kernel: the batch is not split into per-thread replicas there.
     let train_replicas = r["runs"][0][1]["train_replicas"].as_u64();
+    let b: u64 = batch.parse().expect("a batch size");
     if on_gpu {
         assert_eq!(train_replicas, Some(1), "{t}");
     } else {
-        assert!(train_replicas.is_some_and(|n| (1..=2).contains(&n)), "{t}");
+        assert!(train_replicas.is_some_and(|n| (1..=b).contains(&n)), "{t}");
     }
 }
 
