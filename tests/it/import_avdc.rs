@@ -46,18 +46,7 @@ fn model_overrides(meta: &serde_json::Value) -> Vec<String> {
     let c = &meta["config"];
     let f = c["F"].as_u64().expect("meta.json config.F");
     let mut sets = vec![format!("model.sample_per_seq={}", f + 1)];
-    for key in [
-        "image_size",
-        "model_channels",
-        "channel_mult",
-        "num_res_blocks",
-        "attention_resolutions",
-        "num_head_channels",
-    ] {
-        assert!(!c[key].is_null(), "meta.json config.{key}");
-        sets.push(format!("model.{key}={}", c[key]));
-    }
-    sets.push(format!("text.width={}", c["task_token_channels"]));
+    sets.extend(golden_unet_model_sets(c, "meta.json config"));
     sets.into_iter()
         .flat_map(|s| ["--set".to_string(), s])
         .collect()

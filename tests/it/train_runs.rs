@@ -679,32 +679,15 @@ fn golden_unet_sets() -> Vec<String> {
     let path = avdc_testdata::golden("unet-tiny/meta.json");
     let meta: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&path).unwrap()).expect("meta.json is JSON");
-    let (c, d) = (&meta["unet_config"], &meta["data"]);
-    let mut sets = Vec::new();
-    for key in [
-        "image_size",
-        "model_channels",
-        "channel_mult",
-        "num_res_blocks",
-        "attention_resolutions",
-        "num_head_channels",
-    ] {
-        assert!(!c[key].is_null(), "{}: unet_config.{key}", path.display());
-        sets.push(format!("model.{key}={}", c[key]));
-    }
-    let num = |v: &serde_json::Value, what: &str| {
-        v.as_u64()
-            .unwrap_or_else(|| panic!("{}: {what}", path.display()))
+    let what = format!("{} unet_config", path.display());
+    let mut sets = golden_unet_model_sets(&meta["unet_config"], &what);
+    let num = |key: &str| {
+        meta["data"][key]
+            .as_u64()
+            .unwrap_or_else(|| panic!("{}: data.{key}", path.display()))
     };
-    sets.push(format!(
-        "model.sample_per_seq={}",
-        num(&d["F"], "data.F") + 1
-    ));
-    sets.push(format!("train.batch_size={}", num(&d["B"], "data.B")));
-    sets.push(format!(
-        "text.width={}",
-        num(&c["task_token_channels"], "unet_config.task_token_channels")
-    ));
+    sets.push(format!("model.sample_per_seq={}", num("F") + 1));
+    sets.push(format!("train.batch_size={}", num("B")));
     let key = |s: &str| s.split('=').next().unwrap_or_default().to_string();
     let ours: Vec<String> = sets.iter().map(|s| key(s)).collect();
     let mut all: Vec<String> = small_sets()

@@ -288,3 +288,26 @@ pub fn tree(dir: &Path) -> Vec<String> {
     out.sort();
     out
 }
+
+/// `--set` values that give a preset the UNet of a golden fixture's config `c` (its `UNetModel` arguments:
+/// image_size, model_channels, num_res_blocks, attention_resolutions, channel_mult, num_head_channels) and a
+/// random text encoder as wide as its task tokens (`task_token_channels`). `what` names the file in a failure.
+pub fn golden_unet_model_sets(c: &serde_json::Value, what: &str) -> Vec<String> {
+    let mut sets = Vec::new();
+    for key in [
+        "image_size",
+        "model_channels",
+        "channel_mult",
+        "num_res_blocks",
+        "attention_resolutions",
+        "num_head_channels",
+    ] {
+        assert!(!c[key].is_null(), "{what}: {key}");
+        sets.push(format!("model.{key}={}", c[key]));
+    }
+    let width = c["task_token_channels"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{what}: task_token_channels"));
+    sets.push(format!("text.width={width}"));
+    sets
+}
