@@ -661,21 +661,9 @@ fn two_devices_train_like_one_and_a_run_resumes_on_any_device_count() {
     }
 }
 
-/// A run moves between devices and continues: 2 steps on the test device, 2 more resumed on the CPU, then
-/// evaluated and benchmarked on the test device. Checkpoints hold the weights as host f32 tensors, and every
-/// random draw of a step comes from the run's host RNG, so the moved run follows a CPU-only run: exactly when
-/// the test device is the CPU; on a GPU within the float tolerance of other summation orders (relative 1e-3 on
-/// loss and gradient norm; 1e-3 absolute on the weights, where Adam turns a near-zero gradient's rounding
-/// into an update of up to the learning rate's size per step).
-///
-/// The model is the small one with two levels (`model.channel_mult=[1,2]`): every distinct kernel costs lavapipe,
-/// CI's software Vulkan device, one to two seconds to compile, and a third level adds its own set.
 /// [`small_sets`] with the model, frames and batch of the golden UNet fixture (`unet-tiny/meta.json`:
-/// `unet_config` and `data.B`, `data.F`) and a random text encoder as wide as its task tokens. On a GPU the
-/// device-move test then runs the kernels, at the shapes, that the golden tests ran before it: lavapipe spends
-/// seconds to a minute compiling each one, mostly the autotuner's matmul candidates, and keeps them in Mesa's
-/// cache for later processes (docs/gpu.md).
-fn golden_unet_sets() -> Vec<String> {
+/// `unet_config` and `data.B`, `data.F`) and a random text encoder as wide as its task tokens, and that batch.
+fn golden_unet_sets() -> (Vec<String>, u64) {
     let path = avdc_testdata::golden("unet-tiny/meta.json");
     let meta: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&path).unwrap()).expect("meta.json is JSON");
@@ -686,8 +674,9 @@ fn golden_unet_sets() -> Vec<String> {
             .as_u64()
             .unwrap_or_else(|| panic!("{}: data.{key}", path.display()))
     };
+    let batch = num("B");
     sets.push(format!("model.sample_per_seq={}", num("F") + 1));
-    sets.push(format!("train.batch_size={}", num("B")));
+    sets.push(format!("train.batch_size={batch}"));
     let key = |s: &str| s.split('=').next().unwrap_or_default().to_string();
     let ours: Vec<String> = sets.iter().map(|s| key(s)).collect();
     let mut all: Vec<String> = small_sets()
@@ -695,16 +684,27 @@ fn golden_unet_sets() -> Vec<String> {
         .filter(|s| !ours.contains(&key(s)))
         .collect();
     all.extend(sets);
-    all
+    (all, batch)
 }
 
+/// A run moves between devices and continues: 2 steps on the test device, 2 more resumed on the CPU, then
+/// evaluated and benchmarked on the test device. Checkpoints hold the weights as host f32 tensors, and every
+/// random draw of a step comes from the run's host RNG, so the moved run follows a CPU-only run: exactly when
+/// the test device is the CPU; on a GPU within the float tolerance of other summation orders (relative 1e-3 on
+/// loss and gradient norm; 1e-3 absolute on the weights, where Adam turns a near-zero gradient's rounding
+/// into an update of up to the learning rate's size per step).
+///
+/// The model is the golden UNet fixture's ([`golden_unet_sets`]). On a GPU the test then runs the kernels, at
+/// the shapes, that the golden tests ran before it: lavapipe, CI's software Vulkan device, spends seconds to a
+/// minute compiling each one, mostly the autotuner's matmul candidates, and keeps them in Mesa's cache for
+/// later processes (docs/gpu.md).
 #[test]
 fn a_run_moves_between_devices_and_continues() {
     // The device of the golden tests of avdc-train: `AVDC_TEST_DEVICE`, the CPU when unset.
     let dev = avdc_testdata::test_device();
     let on_gpu = avdc_testdata::test_device_is_gpu();
     let tmp = tempfile::tempdir().unwrap();
-    let model_sets = golden_unet_sets();
+    let (model_sets, batch) = golden_unet_sets();
     let base = |dir: &Path, steps: u64, device: &str| {
         let mut a = args(&["--config"]);
         a.extend([p(&tiny_preset()), "--run".into(), p(dir), "--resume".into()]);
@@ -763,17 +763,13 @@ fn a_run_moves_between_devices_and_continues() {
 
     // The benchmark runs there (the training's shapes, so a GPU reuses its compiled kernels) and reports the
     // device.
-    let batch = model_sets
-        .iter()
-        .find_map(|s| s.strip_prefix("train.batch_size="))
-        .expect("the golden batch")
-        .to_string();
+    let batch_arg = batch.to_string();
     let mut a = args(&["bench", "--config"]);
     a.push(p(&tiny_preset()));
     a.extend(set_args(&model_sets));
     a.extend(args(&[
         "--batch",
-        &batch,
+        &batch_arg,
         "--steps",
         "1",
         "--sample-steps",
@@ -794,11 +790,13 @@ fn a_run_moves_between_devices_and_continues() {
     );
     // A GPU takes the whole batch in each kernel: the batch is not split into per-thread replicas there.
     let train_replicas = r["runs"][0][1]["train_replicas"].as_u64();
-    let b: u64 = batch.parse().expect("a batch size");
     if on_gpu {
         assert_eq!(train_replicas, Some(1), "{t}");
     } else {
-        assert!(train_replicas.is_some_and(|n| (1..=b).contains(&n)), "{t}");
+        assert!(
+            train_replicas.is_some_and(|n| (1..=batch).contains(&n)),
+            "{t}"
+        );
     }
 }
 
