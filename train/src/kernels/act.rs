@@ -41,44 +41,60 @@ pub fn exp(x: f32) -> f32 {
     p * s1 * s2
 }
 
+use super::simd::wide;
+
 /// Elements per parallel task: below twice this a slice is done on the calling thread. Element-wise, so
 /// the split changes no bit.
 const PAR_CHUNK: usize = 1 << 15;
 
 /// `y = x·σ(x)`, `σ(x) = 1/(1 + e^−x)`.
 pub fn silu_forward(x: &[f32]) -> Vec<f32> {
-    let f = |v: f32| v / (1.0 + exp(-v));
+    let mut out = vec![0.0f32; x.len()];
+    let run = |out: &mut [f32], x: &[f32]| {
+        wide(
+            #[inline(always)]
+            || {
+                for (o, &v) in out.iter_mut().zip(x) {
+                    *o = v / (1.0 + exp(-v));
+                }
+            },
+        )
+    };
     if rayon::current_num_threads() > 1 && x.len() >= 2 * PAR_CHUNK {
         use rayon::prelude::*;
-        let mut out = vec![0.0f32; x.len()];
         out.par_chunks_mut(PAR_CHUNK)
             .zip(x.par_chunks(PAR_CHUNK))
-            .for_each(|(o, x)| o.iter_mut().zip(x).for_each(|(o, &v)| *o = f(v)));
-        return out;
+            .for_each(|(o, x)| run(o, x));
+    } else {
+        run(&mut out, x);
     }
-    x.iter().map(|&v| f(v)).collect()
+    out
 }
 
 /// `dx = dy·σ(x)·(1 + x·(1 − σ(x)))`.
 pub fn silu_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
     assert_eq!(x.len(), dy.len(), "silu backward: gradient length");
-    let f = |v: f32, g: f32| {
-        let s = 1.0 / (1.0 + exp(-v));
-        g * (s * (1.0 + v * (1.0 - s)))
+    let mut out = vec![0.0f32; x.len()];
+    let run = |out: &mut [f32], x: &[f32], dy: &[f32]| {
+        wide(
+            #[inline(always)]
+            || {
+                for ((o, &v), &g) in out.iter_mut().zip(x).zip(dy) {
+                    let s = 1.0 / (1.0 + exp(-v));
+                    *o = g * (s * (1.0 + v * (1.0 - s)));
+                }
+            },
+        )
     };
     if rayon::current_num_threads() > 1 && x.len() >= 2 * PAR_CHUNK {
         use rayon::prelude::*;
-        let mut out = vec![0.0f32; x.len()];
         out.par_chunks_mut(PAR_CHUNK)
             .zip(x.par_chunks(PAR_CHUNK).zip(dy.par_chunks(PAR_CHUNK)))
-            .for_each(|(o, (x, g))| {
-                for ((o, &v), &g) in o.iter_mut().zip(x).zip(g) {
-                    *o = f(v, g);
-                }
-            });
-        return out;
+            .for_each(|(o, (x, g))| run(o, x, g));
+    } else {
+        run(&mut out, x, dy);
     }
-    x.iter().zip(dy).map(|(&v, &g)| f(v, g)).collect()
+    out
 }
 
 #[cfg(test)]

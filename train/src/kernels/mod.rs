@@ -21,6 +21,7 @@ pub mod adam;
 mod backends;
 pub mod cpu;
 pub mod norm;
+pub mod simd;
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, backend_extension};

@@ -6,7 +6,9 @@
 //! is two passes and the backward needs only the input (which the residual keeps alive anyway) and
 //! two numbers per group, as torch's own kernel does. The formulas are those of torch's CPU kernel
 //! (`aten/src/ATen/native/cpu/group_norm_kernel.cpp`): `y = x·scale + shift` with
-//! `scale = rstd·γ`, `shift = β − scale·mean`; sums are accumulated in f64.
+//! `scale = rstd·γ`, `shift = β − scale·mean`; sums are accumulated in f64, eight partial sums a row
+//! ([`super::simd::sum_f64`]): one running sum is a chain of dependent adds, which made the statistics and the
+//! backward's sums the slowest passes of the norm.
 //!
 //! Layout: `x [N, C, S]` contiguous (`S` = every dimension after the channel one), `G` groups of
 //! `C/G` channels; statistics per `(n, g)` over `C/G · S` elements.
@@ -14,6 +16,7 @@
 use rayon::prelude::*;
 
 use super::map_indices;
+use super::simd::{centred_squares_f64, dot_and_sum_f64, sum_f64};
 
 /// Shape of a GroupNorm: `x [n, c, s]`, `groups` dividing `c`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -90,12 +93,8 @@ pub fn forward(
     let stats: Vec<(f32, f32)> = map_indices(sh.n * sh.groups, sh.len() >= PAR_MIN, |i| {
         let xg = &x[i * glen..][..glen];
         let d = glen.max(1) as f64;
-        let mean = xg.iter().map(|v| f64::from(*v)).sum::<f64>() / d;
-        let var = xg
-            .iter()
-            .map(|v| (f64::from(*v) - mean).powi(2))
-            .sum::<f64>()
-            / d;
+        let mean = sum_f64(xg) / d;
+        let var = centred_squares_f64(xg, mean) / d;
         (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
     });
     let mut y = vec![0.0f32; sh.len()];
@@ -140,13 +139,7 @@ pub fn backward(
     let (c, cg, s, glen) = (sh.c, sh.cg(), sh.s, sh.group_len());
     // Per (n, channel): Σ dy·x and Σ dy (each row summed on one thread, in one order).
     let (ds, db): (Vec<f64>, Vec<f64>) = map_indices(sh.n * c, sh.len() >= PAR_MIN, |i| {
-        let (xr, gr) = (&x[i * s..][..s], &dy[i * s..][..s]);
-        let (mut a, mut b) = (0.0f64, 0.0f64);
-        for (xv, gv) in xr.iter().zip(gr) {
-            a += f64::from(*gv) * f64::from(*xv);
-            b += f64::from(*gv);
-        }
-        (a, b)
+        dot_and_sum_f64(&x[i * s..][..s], &dy[i * s..][..s])
     })
     .into_iter()
     .unzip();
