@@ -6,9 +6,10 @@
 //! computes an m×m output tile from an (m+2)×(m+2) input tile with (m+2)² products per channel pair:
 //! 4 per pixel for m = 2 (2.25× fewer), 2.25 for m = 4 (4× fewer). The transforms around the products cost
 //! O(channels) per pixel, the products O(channels²), and the transformed kernel costs O(channels²) per call,
-//! so the saving pays only with many channels and enough tiles per call. [`choose`] keeps the other convs on
-//! im2col; among them every conv of a 32- or 64-channel model, so the runs of the test fixtures, saved by
-//! older versions, still resume to their own figures bit for bit. Speed: docs/benchmarks.md#history-winograd.
+//! so the saving pays only with enough channels and tiles per call. [`choose`] keeps the other convs on
+//! im2col; among them every conv with fewer than 64 input or output channels, so the runs of the test
+//! fixtures (32-channel models), saved by older versions, still resume to their own figures bit for bit.
+//! Speed: docs/benchmarks.md#history-winograd.
 //!
 //! Accuracy: both paths round in f32. Against im2col the largest difference, relative to the largest
 //! output or gradient, measured in the tests below: about 1e-6 for F(2×2) and up to 1e-5 for F(4×4) (forward,
@@ -109,10 +110,11 @@ pub static F4: Tiles = Tiles {
     ],
 };
 
-/// Fewest input and output channels for which the Winograd path runs (below, im2col: the transforms'
-/// O(channels) work and memory traffic per pixel outweigh the saved products, and the tiny presets' 32- and
-/// 64-channel convs, whose old runs resume bit for bit, keep their arithmetic).
-pub const MIN_CHANNELS: usize = 128;
+/// Fewest input and output channels for which the Winograd path runs. Below, im2col: a 32-channel conv keeps
+/// the arithmetic of the versions that saved the test fixtures' runs, which resume bit for bit (their convs
+/// all have 32 output channels). From 64 channels up F(4×4) ran faster than im2col at the tiny preset's
+/// shapes (`conv_kernels` example), so 64 is the bound.
+pub const MIN_CHANNELS: usize = 64;
 
 /// Fewest tiles per call for F(4×4) and for F(2×2): the transformed kernel `U` costs `α²·Co·Ci` floats to
 /// compute, write and read per call whatever the image size, the products `α²·Co·Ci` per tile, so the saving
