@@ -1403,6 +1403,15 @@ fn bench_measures_each_thread_count_side_by_side() {
         .collect();
     assert_eq!(counts, [1, 2]);
     assert_eq!(summary[0]["train_speedup"].as_f64(), Some(1.0));
+    // Other processes' CPU time and the host's steal, each apart, so a reader can tell a busy machine.
+    assert!(t.contains("others' cpu s  steal s"), "{t}");
+    assert!(
+        summary
+            .iter()
+            .all(|s| s["others_cpu_s"].as_f64().is_some_and(|v| v >= 0.0)
+                && s["steal_s"].as_f64().is_some_and(|v| v >= 0.0)),
+        "{summary:?}"
+    );
     let runs = r["runs"].as_array().expect("runs");
     let seen: Vec<(u64, u64)> = runs
         .iter()

@@ -47,6 +47,10 @@ pub struct BenchReport {
     pub train_phases_s: TrainPhases,
     /// CPU seconds other processes used meanwhile ([`machine_busy_seconds`]): near 0 on a quiet machine.
     pub train_others_cpu_s: f64,
+    /// CPU seconds the hypervisor took from this VM meanwhile ([`machine_steal_seconds`]): near 0 on a quiet
+    /// host.
+    #[serde(default)]
+    pub train_steal_s: f64,
     /// DDIM sampling steps.
     pub sample_steps: usize,
     /// Seconds of one DDIM sample of `batch` videos (median of `sample_runs_s`).
@@ -57,6 +61,9 @@ pub struct BenchReport {
     pub sample_cpu_s: f64,
     /// CPU seconds other processes used meanwhile.
     pub sample_others_cpu_s: f64,
+    /// CPU seconds the hypervisor took from this VM meanwhile.
+    #[serde(default)]
+    pub sample_steal_s: f64,
     /// Process peak resident memory (VmHWM), MiB.
     pub peak_rss_mb: f64,
     /// The most device memory burn's allocator held after any timed step or sample (reserved pages, the
@@ -111,15 +118,17 @@ pub fn cpu_seconds() -> f64 {
     (tick(11) + tick(12)) / 100.0
 }
 
-/// CPU seconds every process on the machine has used so far (`/proc/stat`: all but idle and iowait, in
-/// 100 Hz ticks); 0 where unknown. The difference to [`cpu_seconds`] over a timed part is what *other*
-/// processes took meanwhile: a figure taken while they ran is not one of this machine's speed.
-pub fn machine_busy_seconds() -> f64 {
-    let Ok(stat) = std::fs::read_to_string("/proc/stat") else {
-        return 0.0;
-    };
+/// The machine's CPU seconds so far, from `/proc/stat` (100 Hz ticks, all CPUs): `(busy, steal)`. `busy` is
+/// every process's time (all but idle, iowait and steal), `steal` the time the hypervisor gave this VM's
+/// CPUs to something else while they had work; zeros where unknown.
+fn machine_seconds() -> (f64, f64) {
+    std::fs::read_to_string("/proc/stat").map_or((0.0, 0.0), |stat| stat_seconds(&stat))
+}
+
+/// [`machine_seconds`] of the text of `/proc/stat`.
+fn stat_seconds(stat: &str) -> (f64, f64) {
     let Some(cpu) = stat.lines().find(|l| l.starts_with("cpu ")) else {
-        return 0.0;
+        return (0.0, 0.0);
     };
     let v: Vec<f64> = cpu
         .split_whitespace()
@@ -129,12 +138,26 @@ pub fn machine_busy_seconds() -> f64 {
     // user nice system idle iowait irq softirq steal (guest time is already in user).
     let busy: f64 = v
         .iter()
-        .take(8)
+        .take(7)
         .enumerate()
         .filter(|(i, _)| *i != 3 && *i != 4)
         .map(|(_, x)| x)
         .sum();
-    busy / 100.0
+    let steal = v.get(7).copied().unwrap_or(0.0);
+    (busy / 100.0, steal / 100.0)
+}
+
+/// CPU seconds every process on the machine has used so far ([`machine_seconds`]). The difference to
+/// [`cpu_seconds`] over a timed part is what *other* processes took meanwhile: a figure taken while they ran
+/// is not one of this machine's speed.
+pub fn machine_busy_seconds() -> f64 {
+    machine_seconds().0
+}
+
+/// Seconds the hypervisor has taken this VM's CPUs for something else so far ([`machine_seconds`]; 0 on bare
+/// metal): over a timed part, work of the host's other guests that the VM never sees as a process.
+pub fn machine_steal_seconds() -> f64 {
+    machine_seconds().1
 }
 
 /// Text tokens per sample of the benchmark's random conditioning: CLIP's padded length.
@@ -178,6 +201,7 @@ pub fn bench(
     let mut phases: [Vec<f64>; 3] = Default::default();
     let mut cpu0 = 0.0;
     let mut busy0 = 0.0;
+    let mut steal0 = 0.0;
     // A GPU runs the queued work later: every timed part ends by waiting for it (a no-op on the CPU).
     let sync = || {
         device
@@ -201,6 +225,7 @@ pub fn bench(
         if i == 1 {
             cpu0 = cpu_seconds();
             busy0 = machine_busy_seconds();
+            steal0 = machine_steal_seconds();
         }
         let t0 = Instant::now();
         let part = crate::trainer::step::loss_and_grads(
@@ -240,6 +265,7 @@ pub fn bench(
         ema: median(p2),
     };
     let train_others_cpu_s = (machine_busy_seconds() - busy0 - train_cpu_s).max(0.0);
+    let train_steal_s = (machine_steal_seconds() - steal0).max(0.0);
     let train_step_median_s = median(times.clone());
 
     let eval_model = model.valid();
@@ -252,6 +278,7 @@ pub fn bench(
     let mut sample_runs_s = Vec::with_capacity(sample_repeats);
     let cpu0 = cpu_seconds();
     let busy0 = machine_busy_seconds();
+    let steal0 = machine_steal_seconds();
     let mut sample_replicas = 1;
     for _ in 0..sample_repeats.max(1) {
         let t0 = Instant::now();
@@ -276,6 +303,7 @@ pub fn bench(
     }
     let sample_cpu_s = cpu_seconds() - cpu0;
     let sample_others_cpu_s = (machine_busy_seconds() - busy0 - sample_cpu_s).max(0.0);
+    let sample_steal_s = (machine_steal_seconds() - steal0).max(0.0);
     let sample_s = median(sample_runs_s.clone());
 
     let (mut bytes, mut save_rate, mut load_rate) = (0u64, 0.0, 0.0);
@@ -325,8 +353,10 @@ pub fn bench(
         train_cpu_s,
         train_phases_s,
         train_others_cpu_s,
+        train_steal_s,
         sample_cpu_s,
         sample_others_cpu_s,
+        sample_steal_s,
         params,
         batch,
         sample_batch,
@@ -409,6 +439,8 @@ pub struct ThreadSummary {
     /// CPU seconds other processes took while this thread count was timed (all rounds): a figure is only
     /// this machine's if this is small next to the timed seconds.
     pub others_cpu_s: f64,
+    /// CPU seconds the hypervisor took from this VM meanwhile (all rounds): the same test for the host.
+    pub steal_s: f64,
 }
 
 /// A benchmark series: rounds at each thread count, interleaved (round 1 at every count, then round 2, ...),
@@ -517,6 +549,10 @@ pub fn summarize(
                     .iter()
                     .map(|r| r.train_others_cpu_s + r.sample_others_cpu_s)
                     .sum(),
+                steal_s: mine
+                    .iter()
+                    .map(|r| r.train_steal_s + r.sample_steal_s)
+                    .sum(),
             }
         })
         .collect();
@@ -541,7 +577,7 @@ impl SeriesReport {
     pub fn table(&self) -> String {
         let mut out = format!(
             "machine: {} ({} CPUs); train batch {}, DDIM batch {}; {} round(s) per thread count, interleaved\n\
-             threads  train step s  cpu s/step  samples/s  speed-up    DDIM s  cpu s  speed-up  others' cpu s\n",
+             threads  train step s  cpu s/step  samples/s  speed-up    DDIM s  cpu s  speed-up  others' cpu s  steal s\n",
             if self.machine.cpu.is_empty() {
                 "unknown CPU"
             } else {
@@ -571,7 +607,7 @@ impl SeriesReport {
         }
         for s in &self.summary {
             out += &format!(
-                "{:>7}  {:>12.3}  {:>10.2}  {:>9.2}  {:>8.2}  {:>8.3}  {:>5.2}  {:>8.2}  {:>13.1}\n",
+                "{:>7}  {:>12.3}  {:>10.2}  {:>9.2}  {:>8.2}  {:>8.3}  {:>5.2}  {:>8.2}  {:>13.1}  {:>7.1}\n",
                 s.threads,
                 s.train_step_s,
                 s.train_cpu_s_per_step,
@@ -580,7 +616,8 @@ impl SeriesReport {
                 s.sample_s,
                 s.sample_cpu_s,
                 s.sample_speedup,
-                s.others_cpu_s
+                s.others_cpu_s,
+                s.steal_s
             );
         }
         out
@@ -909,6 +946,19 @@ pub fn ops_series(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn proc_stat_busy_time_leaves_out_idle_iowait_and_steal_which_is_counted_apart() {
+        // user nice system idle iowait irq softirq steal guest guest_nice, in 100 Hz ticks.
+        let stat = "cpu  1000 20 300 5000 40 5 6 700 0 0\ncpu0 500 10 150 2500 20 2 3 350 0 0\n";
+        let (busy, steal) = super::stat_seconds(stat);
+        assert!(
+            (busy - (1000.0 + 20.0 + 300.0 + 5.0 + 6.0) / 100.0).abs() < 1e-9,
+            "{busy}"
+        );
+        assert!((steal - 7.0).abs() < 1e-9, "{steal}");
+        assert_eq!(super::stat_seconds("intr 1 2 3\n"), (0.0, 0.0));
+    }
+
     #[test]
     fn median_of_odd_even_and_empty() {
         assert_eq!(super::median(vec![3.0, 1.0, 2.0]), 2.0);
