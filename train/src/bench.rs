@@ -45,9 +45,9 @@ pub struct BenchReport {
     pub train_cpu_s: f64,
     /// Medians of the parts of a timed training step.
     pub train_phases_s: TrainPhases,
-    /// CPU seconds other processes used meanwhile ([`machine_busy_seconds`]): near 0 on a quiet machine.
+    /// CPU seconds other processes used meanwhile ([`machine_seconds`]): near 0 on a quiet machine.
     pub train_others_cpu_s: f64,
-    /// CPU seconds the hypervisor took from this VM meanwhile ([`machine_steal_seconds`]): near 0 on a quiet
+    /// CPU seconds the hypervisor took from this VM meanwhile ([`machine_seconds`]): near 0 on a quiet
     /// host.
     #[serde(default)]
     pub train_steal_s: f64,
@@ -118,10 +118,13 @@ pub fn cpu_seconds() -> f64 {
     (tick(11) + tick(12)) / 100.0
 }
 
-/// The machine's CPU seconds so far, from `/proc/stat` (100 Hz ticks, all CPUs): `(busy, steal)`. `busy` is
-/// every process's time (all but idle, iowait and steal), `steal` the time the hypervisor gave this VM's
-/// CPUs to something else while they had work; zeros where unknown.
-fn machine_seconds() -> (f64, f64) {
+/// The machine's CPU seconds so far, from `/proc/stat` (100 Hz ticks, all CPUs): `(busy, steal)`; zeros where
+/// unknown. `busy` is every process's time (all but idle, iowait and steal): its difference to
+/// [`cpu_seconds`] over a timed part is what *other* processes took meanwhile. `steal` is the time the
+/// hypervisor gave this VM's CPUs to something else while they had work (0 on bare metal): the host's other
+/// guests, which the VM never sees as processes. A figure taken while either was large is not one of this
+/// machine's speed.
+pub fn machine_seconds() -> (f64, f64) {
     std::fs::read_to_string("/proc/stat").map_or((0.0, 0.0), |stat| stat_seconds(&stat))
 }
 
@@ -145,19 +148,6 @@ fn stat_seconds(stat: &str) -> (f64, f64) {
         .sum();
     let steal = v.get(7).copied().unwrap_or(0.0);
     (busy / 100.0, steal / 100.0)
-}
-
-/// CPU seconds every process on the machine has used so far ([`machine_seconds`]). The difference to
-/// [`cpu_seconds`] over a timed part is what *other* processes took meanwhile: a figure taken while they ran
-/// is not one of this machine's speed.
-pub fn machine_busy_seconds() -> f64 {
-    machine_seconds().0
-}
-
-/// Seconds the hypervisor has taken this VM's CPUs for something else so far ([`machine_seconds`]; 0 on bare
-/// metal): over a timed part, work of the host's other guests that the VM never sees as a process.
-pub fn machine_steal_seconds() -> f64 {
-    machine_seconds().1
 }
 
 /// Text tokens per sample of the benchmark's random conditioning: CLIP's padded length.
@@ -224,8 +214,7 @@ pub fn bench(
         );
         if i == 1 {
             cpu0 = cpu_seconds();
-            busy0 = machine_busy_seconds();
-            steal0 = machine_steal_seconds();
+            (busy0, steal0) = machine_seconds();
         }
         let t0 = Instant::now();
         let part = crate::trainer::step::loss_and_grads(
@@ -264,8 +253,9 @@ pub fn bench(
         clip_and_adam: median(p1),
         ema: median(p2),
     };
-    let train_others_cpu_s = (machine_busy_seconds() - busy0 - train_cpu_s).max(0.0);
-    let train_steal_s = (machine_steal_seconds() - steal0).max(0.0);
+    let (busy1, steal1) = machine_seconds();
+    let train_others_cpu_s = (busy1 - busy0 - train_cpu_s).max(0.0);
+    let train_steal_s = (steal1 - steal0).max(0.0);
     let train_step_median_s = median(times.clone());
 
     let eval_model = model.valid();
@@ -277,8 +267,7 @@ pub fn bench(
     );
     let mut sample_runs_s = Vec::with_capacity(sample_repeats);
     let cpu0 = cpu_seconds();
-    let busy0 = machine_busy_seconds();
-    let steal0 = machine_steal_seconds();
+    let (busy0, steal0) = machine_seconds();
     let mut sample_replicas = 1;
     for _ in 0..sample_repeats.max(1) {
         let t0 = Instant::now();
@@ -302,8 +291,9 @@ pub fn bench(
         note_memory();
     }
     let sample_cpu_s = cpu_seconds() - cpu0;
-    let sample_others_cpu_s = (machine_busy_seconds() - busy0 - sample_cpu_s).max(0.0);
-    let sample_steal_s = (machine_steal_seconds() - steal0).max(0.0);
+    let (busy1, steal1) = machine_seconds();
+    let sample_others_cpu_s = (busy1 - busy0 - sample_cpu_s).max(0.0);
+    let sample_steal_s = (steal1 - steal0).max(0.0);
     let sample_s = median(sample_runs_s.clone());
 
     let (mut bytes, mut save_rate, mut load_rate) = (0u64, 0.0, 0.0);
