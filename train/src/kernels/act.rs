@@ -115,6 +115,28 @@ mod tests {
         assert_eq!(run(3), one);
     }
 
+    /// The kernels run their loops on the CPU's widest unit ([`wide`]); this test's own loop runs at the
+    /// baseline. Element for element they must agree bit for bit.
+    #[test]
+    fn silu_gives_the_baseline_loops_bits_on_the_widest_unit() {
+        let x: Vec<f32> = (0..10_007)
+            .map(|i| (i % 2001) as f32 * 0.01 - 10.0)
+            .collect();
+        let dy: Vec<f32> = (0..10_007).map(|i| (i % 37) as f32 * 0.1 - 1.8).collect();
+        let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
+        let fwd: Vec<f32> = x.iter().map(|&v| v / (1.0 + exp(-v))).collect();
+        let bwd: Vec<f32> = x
+            .iter()
+            .zip(&dy)
+            .map(|(&v, &g)| {
+                let s = 1.0 / (1.0 + exp(-v));
+                g * (s * (1.0 + v * (1.0 - s)))
+            })
+            .collect();
+        assert_eq!(bits(silu_forward(&x)), bits(fwd));
+        assert_eq!(bits(silu_backward(&x, &dy)), bits(bwd));
+    }
+
     fn ulps(a: f32, b: f32) -> u32 {
         (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32
     }

@@ -92,7 +92,7 @@ unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
 /// so the same bits at any thread count and on any CPU.
 #[inline(always)]
 pub fn sum_f64(x: &[f32]) -> f64 {
-    lanes(x.len(), |j| f64::from(x[j]))
+    lanes(x.len(), |j| [f64::from(x[j])])[0]
 }
 
 /// `Σ (x − c)²` in f64, in [`sum_f64`]'s order.
@@ -100,51 +100,46 @@ pub fn sum_f64(x: &[f32]) -> f64 {
 pub fn centred_squares_f64(x: &[f32], c: f64) -> f64 {
     lanes(x.len(), |j| {
         let d = f64::from(x[j]) - c;
-        d * d
-    })
+        [d * d]
+    })[0]
 }
 
 /// `(Σ a·b, Σ b)` in f64, each in [`sum_f64`]'s order.
 #[inline(always)]
 pub fn dot_and_sum_f64(a: &[f32], b: &[f32]) -> (f64, f64) {
     let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0f64; 8];
-    let mut sum = [0.0f64; 8];
-    let full = n / 8 * 8;
-    for (ca, cb) in a[..full].chunks_exact(8).zip(b[..full].chunks_exact(8)) {
-        for l in 0..8 {
-            acc[l] += f64::from(cb[l]) * f64::from(ca[l]);
-            sum[l] += f64::from(cb[l]);
-        }
-    }
-    let (mut s1, mut s2) = (fold(&acc), fold(&sum));
-    for j in full..n {
-        s1 += f64::from(b[j]) * f64::from(a[j]);
-        s2 += f64::from(b[j]);
-    }
-    (s1, s2)
+    let [dot, sum] = lanes(n, |j| {
+        let bj = f64::from(b[j]);
+        [bj * f64::from(a[j]), bj]
+    });
+    (dot, sum)
 }
 
+/// `K` sums of `term(j)` over `j < n`, each in [`sum_f64`]'s order.
 #[inline(always)]
-fn fold(acc: &[f64; 8]) -> f64 {
-    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
-}
-
-#[inline(always)]
-fn lanes(n: usize, term: impl Fn(usize) -> f64) -> f64 {
-    let mut acc = [0.0f64; 8];
+fn lanes<const K: usize>(n: usize, term: impl Fn(usize) -> [f64; K]) -> [f64; K] {
+    let mut acc = [[0.0f64; K]; 8];
     let full = n / 8 * 8;
     let mut j = 0;
     while j < full {
         for (l, a) in acc.iter_mut().enumerate() {
-            *a += term(j + l);
+            let t = term(j + l);
+            for k in 0..K {
+                a[k] += t[k];
+            }
         }
         j += 8;
     }
-    let mut s = fold(&acc);
+    let mut s = [0.0f64; K];
+    for (k, sk) in s.iter_mut().enumerate() {
+        let l = |i: usize| acc[i][k];
+        *sk = ((l(0) + l(1)) + (l(2) + l(3))) + ((l(4) + l(5)) + (l(6) + l(7)));
+    }
     for j in full..n {
-        s += term(j);
+        let t = term(j);
+        for k in 0..K {
+            s[k] += t[k];
+        }
     }
     s
 }
@@ -199,17 +194,5 @@ mod tests {
             );
             assert_eq!((w.0.to_bits(), w.1.to_bits()), (d.to_bits(), b.to_bits()));
         }
-    }
-
-    #[test]
-    fn an_element_wise_loop_gives_the_same_bits_wide_and_at_the_baseline() {
-        let x = crate::kernels::test_values(10_007, 9);
-        let f = |v: &f32| v / (1.0 + crate::kernels::act::exp(-v)) * 0.5 + v * v;
-        let base: Vec<u32> = x.iter().map(|v| f(v).to_bits()).collect();
-        let w: Vec<u32> = wide(
-            #[inline(always)]
-            || x.iter().map(|v| f(v).to_bits()).collect(),
-        );
-        assert_eq!(w, base);
     }
 }
