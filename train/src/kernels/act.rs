@@ -101,12 +101,16 @@ pub fn silu_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
 mod tests {
     use super::*;
 
+    /// `n` inputs over [-10, 10) and output gradients over [-1.8, 1.8].
+    fn inputs(n: usize) -> (Vec<f32>, Vec<f32>) {
+        let x = (0..n).map(|i| (i % 2001) as f32 * 0.01 - 10.0).collect();
+        let dy = (0..n).map(|i| (i % 37) as f32 * 0.1 - 1.8).collect();
+        (x, dy)
+    }
+
     #[test]
     fn silu_is_the_same_bits_at_any_thread_count() {
-        let x: Vec<f32> = (0..100_003)
-            .map(|i| (i % 2001) as f32 * 0.01 - 10.0)
-            .collect();
-        let dy: Vec<f32> = (0..100_003).map(|i| (i % 37) as f32 * 0.1 - 1.8).collect();
+        let (x, dy) = inputs(100_003);
         let run = |threads: usize| {
             crate::kernels::on_threads(threads, || (silu_forward(&x), silu_backward(&x, &dy)))
         };
@@ -119,10 +123,7 @@ mod tests {
     /// baseline. Element for element they must agree bit for bit.
     #[test]
     fn silu_gives_the_baseline_loops_bits_on_the_widest_unit() {
-        let x: Vec<f32> = (0..10_007)
-            .map(|i| (i % 2001) as f32 * 0.01 - 10.0)
-            .collect();
-        let dy: Vec<f32> = (0..10_007).map(|i| (i % 37) as f32 * 0.1 - 1.8).collect();
+        let (x, dy) = inputs(10_007);
         let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
         let fwd: Vec<f32> = x.iter().map(|&v| v / (1.0 + exp(-v))).collect();
         let bwd: Vec<f32> = x
