@@ -679,7 +679,8 @@ impl OpsReport {
 }
 
 /// Times the parts of a training step — the UNet forward, forward + backward with the whole batch on every
-/// thread (no replicas), the clipped Adam step, the fused kernels at the preset's top-level shape and the
+/// thread (no replicas), the text conditioning (the Perceiver, forward + backward: the share of a step that no
+/// conv kernel touches), the clipped Adam step, the fused kernels at the preset's top-level shape and the
 /// spatial conv at its deepest level — at each of `threads`, `repeats` calls each (after one warm-up),
 /// interleaving the thread counts.
 ///
@@ -790,6 +791,7 @@ pub fn ops_series(
     let names = [
         format!("unet forward (b{batch})"),
         format!("unet forward + backward (b{batch}, no replicas)"),
+        format!("text conditioning (Perceiver) fwd + bwd (b{batch})"),
         "clip + adam step (all parameters)".to_string(),
         format!("spatial conv 3x3 fwd {c}->{c} {f}x{h}x{w}"),
         format!("spatial conv 3x3 bwd {c}->{c} {f}x{h}x{w}"),
@@ -846,6 +848,14 @@ pub fn ops_series(
                     Ok(())
                 });
                 time(2, &mut || {
+                    let task = model
+                        .task_embedding(tok(&ad))
+                        .map_err(|e| crate::diffusion::DiffusionError::Model(Box::new(e)))?;
+                    let g = crate::optim::backward(&task.sum(), &model);
+                    drop(g);
+                    Ok(())
+                });
+                time(3, &mut || {
                     let (Some(mdl), Some(g)) = (adam_model.take(), grads_cell.take()) else {
                         return Ok(());
                     };
@@ -871,32 +881,32 @@ pub fn ops_series(
                     grads_cell = Some(keep);
                     Ok(())
                 });
-                time(3, &mut || {
+                time(4, &mut || {
                     let _ = cpu::spatial_forward(&spatial, &sx, &sw, &sb);
                     Ok(())
                 });
-                time(4, &mut || {
+                time(5, &mut || {
                     let _ = cpu::spatial_backward(&spatial, &sx, &sw, &sdy, true);
                     Ok(())
                 });
-                time(5, &mut || {
+                time(6, &mut || {
                     let _ = cpu::temporal_forward(&temporal, &sx, &tw, &tb);
                     Ok(())
                 });
-                time(6, &mut || {
+                time(7, &mut || {
                     let _ = cpu::temporal_backward(&temporal, &sx, &tw, &sdy, true);
                     Ok(())
                 });
-                time(7, &mut || {
+                time(8, &mut || {
                     let (y, mean, rstd) = norm::forward(&gn, &sx, &gw, &gb, 1e-5);
                     let _ = norm::backward(&gn, &sx, &gw, &mean, &rstd, &y);
                     Ok(())
                 });
-                time(8, &mut || {
+                time(9, &mut || {
                     let _ = cpu::spatial_forward(&deep, &deep_x, &deep_w, &deep_b);
                     Ok(())
                 });
-                time(9, &mut || {
+                time(10, &mut || {
                     let _ = cpu::spatial_backward(&deep, &deep_x, &deep_w, &deep_dy, true);
                     Ok(())
                 });
