@@ -474,7 +474,9 @@ fn an_old_run_folder_moved_to_another_machine_resumes_evaluates_and_finetunes() 
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains(&p(&missing)), "{}", text(&o));
 
-    // Resumed at one thread from step 4 to the end: the old code's losses and gradient norms, bit for bit.
+    // Resumed at one thread from step 4 to the end: the old code's losses and gradient norms, to a relative
+    // 1e-5. Another data order, noise draw or optimizer state would move them by far more; kernels that round
+    // differently in f32's last bit (the fused LayerNorm, the k = 1 convs as matmuls) move them by about 1e-7.
     let mut a = resume_args(&old, &[]);
     a.extend(here.iter().cloned());
     let o = cmd("avdc-train", &a)
@@ -487,10 +489,11 @@ fn an_old_run_folder_moved_to_another_machine_resumes_evaluates_and_finetunes() 
     let want = loss_rows(&fixture.join("expected-metrics.csv"));
     let got = loss_rows(&old.join("metrics.csv"));
     assert_eq!(got.len(), 8, "{got:?}");
-    assert_eq!(
+    assert_losses_close(
         &got[4..],
         &want[4..],
-        "steps 5 to 8: (step, loss, grad_norm)"
+        1e-5,
+        "steps 5 to 8: (step, loss, grad_norm)",
     );
     // The run now carries today's config, with the paths as given and its old meaning kept.
     let saved = std::fs::read_to_string(old.join("config.toml")).unwrap();
