@@ -19,6 +19,8 @@
 use std::collections::BTreeMap;
 
 use burn::module::Module;
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Int, Tensor, TensorData};
 
 use super::attention::AttentionBlock;
@@ -48,12 +50,16 @@ impl Upsample {
     /// `[B, C, F, H, W]` → `[B, C, F, 2H, 2W]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
         let [b, c, f, h, w] = x.dims();
-        // F.interpolate(x, (F, 2H, 2W), mode="nearest") = repeat every pixel 2×2.
-        let up = x
-            .reshape([b * c * f, h, 1, w, 1])
-            .expand([b * c * f, h, 2, w, 2])
-            .reshape([b, c, f, 2 * h, 2 * w]);
-        self.conv.forward(up)
+        // F.interpolate(x, (F, 2H, 2W), mode="nearest") = repeat every pixel 2×2, per frame: burn's 2-D
+        // nearest interpolate over the B·C·F planes (source index ⌊o/2⌋, a copy; the backward sums each
+        // 2×2 block). It is one gather loop each way, where `expand` + `reshape` copied element by element
+        // through a strided iterator and summed the gradient in two reductions.
+        let planes = x.reshape([b, c * f, h, w]);
+        let up = interpolate(
+            planes,
+            InterpolateOptions::new(InterpolateMode::Nearest).with_output_size([2 * h, 2 * w]),
+        );
+        self.conv.forward(up.reshape([b, c, f, 2 * h, 2 * w]))
     }
 }
 
