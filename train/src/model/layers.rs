@@ -63,9 +63,17 @@ impl Conv1d {
     }
 
     /// `[N, c_in, L]` → `[N, c_out, L]`.
+    ///
+    /// With k = 1 (every use in the model) the conv is the product `W [c_out, c_in] · x[n]` for each
+    /// `n`, run as one batched matmul with the weight broadcast over `N`: no im2col copy of `x`, and the
+    /// backward pass is two matmuls.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let weight = self.weight.val();
-        let k = weight.dims()[2];
+        let [c_out, c_in, k] = weight.dims();
+        if k == 1 {
+            let w = weight.reshape([1, c_out, c_in]);
+            return w.matmul(x) + self.bias.val().reshape([1, c_out, 1]);
+        }
         conv1d(
             x,
             weight,
