@@ -15,6 +15,7 @@ use super::FusedOps;
 use super::act;
 use super::adam;
 use super::cpu::{self, SpatialShape, TemporalShape};
+use super::layer_norm;
 use super::norm::{self, NormShape};
 
 fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
@@ -67,6 +68,13 @@ fn spatial_shape(x: &FlexTensor, w: &FlexTensor, stride: usize) -> SpatialShape 
         k: ws[2],
         s: stride,
     }
+}
+
+/// The last dimension of `x` (a LayerNorm's row length).
+fn last_dim(x: &FlexTensor) -> usize {
+    let sh = x.shape();
+    assert!(sh.num_dims() > 0, "layer norm: a 0-D input");
+    sh[sh.num_dims() - 1]
 }
 
 fn temporal_shape(x: &FlexTensor, w: &FlexTensor) -> TemporalShape {
@@ -235,6 +243,52 @@ impl FusedOps for Flex {
             tensor(dx, x.shape().to_vec()),
             tensor(dw, vec![sh.c]),
             tensor(db, vec![sh.c]),
+        )
+    }
+
+    fn layer_norm(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, eps: f64) -> FlexTensor {
+        Self::layer_norm_with_stats(x, weight, bias, eps).0
+    }
+
+    fn layer_norm_with_stats(
+        x: FlexTensor,
+        weight: FlexTensor,
+        bias: FlexTensor,
+        eps: f64,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (x, w, b) = contiguous3([(&x, "x"), (&weight, "weight"), (&bias, "bias")]);
+        let d = last_dim(&x);
+        let (y, mean, rstd) = layer_norm::forward(d, slice(&x), slice(&w), Some(slice(&b)), eps);
+        let rows = vec![mean.len()];
+        (
+            tensor(y, x.shape().to_vec()),
+            tensor(mean, rows.clone()),
+            tensor(rstd, rows),
+        )
+    }
+
+    fn layer_norm_backward(
+        x: FlexTensor,
+        weight: FlexTensor,
+        mean: FlexTensor,
+        rstd: FlexTensor,
+        grad: FlexTensor,
+    ) -> (FlexTensor, FlexTensor, FlexTensor) {
+        let (x, w, g) = contiguous3([(&x, "x"), (&weight, "weight"), (&grad, "grad")]);
+        let (mean, rstd) = (contiguous_f32(&mean, "mean"), contiguous_f32(&rstd, "rstd"));
+        let d = last_dim(&x);
+        let (dx, dw, db) = layer_norm::backward(
+            d,
+            slice(&x),
+            slice(&w),
+            slice(&mean),
+            slice(&rstd),
+            slice(&g),
+        );
+        (
+            tensor(dx, x.shape().to_vec()),
+            tensor(dw, vec![d]),
+            tensor(db, vec![d]),
         )
     }
 
@@ -428,7 +482,91 @@ impl<B: Backend + FusedOps> Backward<B, 3> for GroupNormBackward {
     }
 }
 
+#[derive(Debug)]
+struct LayerNormBackward;
+
+impl<B: Backend + FusedOps> Backward<B, 3> for LayerNormBackward {
+    /// `(x, weight, mean, rstd)`.
+    type State = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+    );
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_w, node_b] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x, w, mean, rstd) = ops.state;
+        let (dx, dw, db) = B::layer_norm_backward(x, w, mean, rstd, grad);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_w {
+            grads.register::<B>(node.id, dw);
+        }
+        if let Some(node) = node_b {
+            grads.register::<B>(node.id, db);
+        }
+    }
+}
+
 impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
+    fn layer_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        eps: f64,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), weight.node(), bias.node()];
+        let (x, w, b) = (
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+        );
+        match LayerNormBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (y, mean, rstd) = B::layer_norm_with_stats(x.clone(), w.clone(), b, eps);
+                prep.finish((x, w, mean, rstd), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(<B as FusedOps>::layer_norm(x, w, b, eps)),
+        }
+    }
+
+    fn layer_norm_with_stats(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::layer_norm_with_stats(
+            x.into_primitive(),
+            weight.into_primitive(),
+            bias.into_primitive(),
+            eps,
+        ))
+    }
+
+    fn layer_norm_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        rstd: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        untracked::<B, C>(B::layer_norm_backward(
+            x.into_primitive(),
+            weight.into_primitive(),
+            mean.into_primitive(),
+            rstd.into_primitive(),
+            grad.into_primitive(),
+        ))
+    }
+
     fn group_norm(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,

@@ -10,7 +10,8 @@
 //! autodiff so gradients flow as for any burn op.
 //! GroupNorm ([`norm`]: seven tensor-op passes and two kept intermediates per norm) and the
 //! optimizer step ([`adam`]: about ten passes and four copies per parameter) are fused for the
-//! same reason; the trait keeps its first name.
+//! same reason, and so is LayerNorm ([`layer_norm`], seven ops under autodiff in burn); the trait keeps its
+//! first name.
 //!
 //! Only the flex CPU backend (and autodiff over it) implements the extension; on every other
 //! device (Vulkan, wgpu, CUDA) [`is_supported`] is false and the callers (`model::conv`,
@@ -20,6 +21,7 @@ pub mod act;
 pub mod adam;
 mod backends;
 pub mod cpu;
+pub mod layer_norm;
 pub mod norm;
 pub mod simd;
 
@@ -112,6 +114,32 @@ pub trait FusedOps: Backend {
         grad: FloatTensor<Self>,
         groups: usize,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// LayerNorm over the last dimension ([`layer_norm::forward`]) of `x [..., d]` with `weight` and
+    /// `bias [d]` (zeros for a bias-free norm).
+    fn layer_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        eps: f64,
+    ) -> FloatTensor<Self>;
+
+    /// [`FusedOps::layer_norm`] and its statistics: `(y, mean, rstd)`, one per row each.
+    fn layer_norm_with_stats(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        eps: f64,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+
+    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::layer_norm`] ([`layer_norm::backward`]).
+    fn layer_norm_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        rstd: FloatTensor<Self>,
+        grad: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 }
 
 /// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
@@ -183,6 +211,25 @@ pub fn group_norm<const D: usize>(
         weight.into_dispatch(),
         bias.into_dispatch(),
         groups,
+        eps,
+    ))
+}
+
+/// LayerNorm of `x [..., d]` over its last dimension (biased variance, `eps`), then `weight` and, when
+/// given, `bias [d]`, with a backward pass that keeps only `x` and two numbers per row.
+/// Only where [`is_supported`].
+pub fn layer_norm<const D: usize>(
+    x: Tensor<D>,
+    weight: Tensor<1>,
+    bias: Option<Tensor<1>>,
+    eps: f64,
+) -> Tensor<D> {
+    // A bias-free norm adds zeros: a constant, so autodiff computes no gradient for it.
+    let bias = bias.unwrap_or_else(|| weight.zeros_like());
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::layer_norm(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
         eps,
     ))
 }
@@ -304,6 +351,47 @@ mod tests {
             Tensor::<3>::random([3, 64, 7], n, &device),
             Tensor::<3>::random([3, 64, 7], n, &device),
         );
+    }
+
+    /// The fused LayerNorm through autodiff equals burn's `layer_norm` in value and in the gradients of
+    /// input, weight and bias, with a bias and without (imagen's bias-free norm), on a Perceiver-like 3-D input.
+    #[test]
+    fn layer_norm_kernel_matches_burn_layer_norm_with_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let n = Distribution::Normal(0.3, 2.0);
+        let x = Tensor::<3>::random([2, 5, 48], n, &device).require_grad();
+        let probe = Tensor::<3>::random([2, 5, 48], n, &device);
+        let w = Tensor::<1>::random([48], Distribution::Normal(1.0, 0.5), &device).require_grad();
+        let b = Tensor::<1>::random([48], Distribution::Normal(0.0, 0.5), &device).require_grad();
+        for bias in [Some(b.clone()), None] {
+            let ours = layer_norm(x.clone(), w.clone(), bias.clone(), 1e-5);
+            let theirs = burn::tensor::module::layer_norm(x.clone(), w.clone(), bias.clone(), 1e-5);
+            let d = (ours.clone() - theirs.clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(d < 2e-5, "forward {d}");
+            let g1 = (ours * probe.clone()).sum().backward();
+            let g2 = (theirs * probe.clone()).sum().backward();
+            let mut pairs = vec![
+                (
+                    x.grad(&g1).expect("dx").reshape([-1]),
+                    x.grad(&g2).expect("dx").reshape([-1]),
+                ),
+                (w.grad(&g1).expect("dw"), w.grad(&g2).expect("dw")),
+            ];
+            if bias.is_some() {
+                pairs.push((b.grad(&g1).expect("db"), b.grad(&g2).expect("db")));
+            } else {
+                assert!(b.grad(&g1).is_none(), "no bias, no bias gradient");
+            }
+            for (i, (a, e)) in pairs.into_iter().enumerate() {
+                let scale = e.clone().abs().max().into_scalar::<f32>().max(1.0);
+                let d = (a - e).abs().max().into_scalar::<f32>();
+                assert!(d < 1e-4 * scale, "gradient {i}: {d} (scale {scale})");
+            }
+        }
     }
 
     /// The kernel SiLU through autodiff equals burn's `silu` in value and gradient.

@@ -117,7 +117,7 @@ pub fn dot_and_sum_f64(a: &[f32], b: &[f32]) -> (f64, f64) {
 
 /// `K` sums of `term(j)` over `j < n`, each in [`sum_f64`]'s order.
 #[inline(always)]
-fn lanes<const K: usize>(n: usize, term: impl Fn(usize) -> [f64; K]) -> [f64; K] {
+pub(crate) fn lanes<const K: usize>(n: usize, term: impl Fn(usize) -> [f64; K]) -> [f64; K] {
     let mut acc = [[0.0f64; K]; 8];
     let full = n / 8 * 8;
     let mut j = 0;

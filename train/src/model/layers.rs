@@ -159,8 +159,12 @@ impl LayerNorm {
         }
     }
 
-    /// `[..., dim]` → same shape.
+    /// `[..., dim]` → same shape. On flex the fused kernel of [`crate::kernels::layer_norm`], burn's
+    /// `layer_norm` elsewhere.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        if crate::kernels::is_supported(&x.device(), x.dtype()) {
+            return crate::kernels::layer_norm(x, self.weight.val(), Some(self.bias.val()), 1e-5);
+        }
         layer_norm(x, self.weight.val(), Some(self.bias.val()), 1e-5)
     }
 }
@@ -181,8 +185,11 @@ impl LayerNormNoBias {
         }
     }
 
-    /// `[..., dim]` → same shape.
+    /// `[..., dim]` → same shape (the fused kernel on flex, as [`LayerNorm`]).
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        if crate::kernels::is_supported(&x.device(), x.dtype()) {
+            return crate::kernels::layer_norm(x, self.g.val(), None, 1e-5);
+        }
         layer_norm(x, self.g.val(), None, 1e-5)
     }
 }

@@ -7,8 +7,7 @@
 //! 4 per pixel for m = 2 (2.25× fewer), 2.25 for m = 4 (4× fewer). The transforms around the products cost
 //! O(channels) per pixel, the products O(channels²), and the transformed kernel costs O(channels²) per call,
 //! so the saving pays only with enough channels and tiles per call. [`choose`] keeps the other convs on
-//! im2col; among them every conv with fewer than 64 input or output channels, so the runs of the test
-//! fixtures (32-channel models), saved by older versions, still resume to their own figures bit for bit.
+//! im2col; among them every conv with fewer than 64 input or output channels, where im2col is faster.
 //! Speed: docs/benchmarks.md#history-winograd.
 //!
 //! Accuracy: both paths round in f32. Against im2col the largest difference, relative to the largest
@@ -110,10 +109,10 @@ pub static F4: Tiles = Tiles {
     ],
 };
 
-/// Fewest input and output channels for which the Winograd path runs. Below, im2col: a 32-channel conv keeps
-/// the arithmetic of the versions that saved the test fixtures' runs, which resume bit for bit (their convs
-/// all have 32 output channels). From 64 channels up F(4×4) ran faster than im2col at the tiny preset's
-/// shapes (`conv_kernels` example), so 64 is the bound.
+/// Fewest input and output channels for which the Winograd path runs. From 64 channels up F(4×4) ran faster
+/// than im2col at the tiny preset's shapes; below it ran slower (`conv_kernels` example, one thread, batch 2
+/// of 8 frames at 32×32: 32→32 forward 6.4 ms im2col against 8.2 ms F(4×4), 64→32 11.6 against 19.1 ms),
+/// so 64 is the bound.
 pub const MIN_CHANNELS: usize = 64;
 
 /// Fewest tiles per call for F(4×4) and for F(2×2): the transformed kernel `U` costs `α²·Co·Ci` floats to
