@@ -65,12 +65,24 @@ impl Conv1d {
     /// `[N, c_in, L]` → `[N, c_out, L]`.
     ///
     /// With k = 1 (every use in the model) the conv is the product `W [c_out, c_in] · x[n]` for each
-    /// `n`, run as one batched matmul with the weight broadcast over `N`: no im2col copy of `x`, and the
-    /// backward pass is two matmuls.
+    /// `n`. On flex it runs as a 1×1 per-frame conv of the fused kernels ([`crate::kernels::spatial_conv`]
+    /// on `[N, c_in, 1, 1, L]`: blocked gemms, the weight gradient accumulated in place); elsewhere as one
+    /// batched matmul with the weight broadcast over `N`. Either way no im2col copy of `x`, as burn's
+    /// `conv1d` makes.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         let weight = self.weight.val();
         let [c_out, c_in, k] = weight.dims();
         if k == 1 {
+            if crate::kernels::is_supported(&x.device(), x.dtype()) {
+                let [n, _, l] = x.dims();
+                let y = crate::kernels::spatial_conv(
+                    x.reshape([n, c_in, 1, 1, l]),
+                    weight.reshape([c_out, c_in, 1, 1]),
+                    self.bias.val(),
+                    1,
+                );
+                return y.reshape([n, c_out, l]);
+            }
             let w = weight.reshape([1, c_out, c_in]);
             return w.matmul(x) + self.bias.val().reshape([1, c_out, 1]);
         }
