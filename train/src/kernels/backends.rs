@@ -11,12 +11,12 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{AutodiffBackend, Backend, Flex, TensorMetadata};
 use burn::tensor::{DType, TensorData};
 
-use super::FusedOps;
 use super::act;
 use super::adam;
 use super::cpu::{self, SpatialShape, TemporalShape};
 use super::layer_norm;
 use super::norm::{self, NormShape};
+use super::{FusedOps, Norm};
 
 fn contiguous_f32(t: &FlexTensor, what: &str) -> FlexTensor {
     let t = t.to_contiguous();
@@ -192,27 +192,30 @@ impl FusedOps for Flex {
         (p, m, v)
     }
 
-    fn group_norm(
+    fn norm(
         x: FlexTensor,
         weight: FlexTensor,
         bias: FlexTensor,
-        groups: usize,
+        kind: Norm,
         eps: f64,
     ) -> FlexTensor {
-        Self::group_norm_with_stats(x, weight, bias, groups, eps).0
+        Self::norm_with_stats(x, weight, bias, kind, eps).0
     }
 
-    fn group_norm_with_stats(
+    fn norm_with_stats(
         x: FlexTensor,
         weight: FlexTensor,
         bias: FlexTensor,
-        groups: usize,
+        kind: Norm,
         eps: f64,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
         let (x, w, b) = contiguous3([(&x, "x"), (&weight, "weight"), (&bias, "bias")]);
-        let sh = norm_shape(&x, groups);
-        let (y, mean, rstd) = norm::forward(&sh, slice(&x), slice(&w), slice(&b), eps);
-        let stats = vec![sh.n * groups];
+        let (xs, ws, bs) = (slice(&x), slice(&w), slice(&b));
+        let (y, mean, rstd) = match kind {
+            Norm::Group { groups } => norm::forward(&norm_shape(&x, groups), xs, ws, bs, eps),
+            Norm::Layer => layer_norm::forward(last_dim(&x), xs, ws, Some(bs), eps),
+        };
+        let stats = vec![mean.len()];
         (
             tensor(y, x.shape().to_vec()),
             tensor(mean, stats.clone()),
@@ -220,75 +223,26 @@ impl FusedOps for Flex {
         )
     }
 
-    fn group_norm_backward(
+    fn norm_backward(
         x: FlexTensor,
         weight: FlexTensor,
         mean: FlexTensor,
         rstd: FlexTensor,
         grad: FlexTensor,
-        groups: usize,
+        kind: Norm,
     ) -> (FlexTensor, FlexTensor, FlexTensor) {
         let (x, w, g) = contiguous3([(&x, "x"), (&weight, "weight"), (&grad, "grad")]);
         let (mean, rstd) = (contiguous_f32(&mean, "mean"), contiguous_f32(&rstd, "rstd"));
-        let sh = norm_shape(&x, groups);
-        let (dx, dw, db) = norm::backward(
-            &sh,
-            slice(&x),
-            slice(&w),
-            slice(&mean),
-            slice(&rstd),
-            slice(&g),
-        );
+        let (xs, ws, ms, rs, gs) = (slice(&x), slice(&w), slice(&mean), slice(&rstd), slice(&g));
+        let (dx, dw, db) = match kind {
+            Norm::Group { groups } => norm::backward(&norm_shape(&x, groups), xs, ws, ms, rs, gs),
+            Norm::Layer => layer_norm::backward(last_dim(&x), xs, ws, ms, rs, gs),
+        };
+        let c = vec![dw.len()];
         (
             tensor(dx, x.shape().to_vec()),
-            tensor(dw, vec![sh.c]),
-            tensor(db, vec![sh.c]),
-        )
-    }
-
-    fn layer_norm(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, eps: f64) -> FlexTensor {
-        Self::layer_norm_with_stats(x, weight, bias, eps).0
-    }
-
-    fn layer_norm_with_stats(
-        x: FlexTensor,
-        weight: FlexTensor,
-        bias: FlexTensor,
-        eps: f64,
-    ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let (x, w, b) = contiguous3([(&x, "x"), (&weight, "weight"), (&bias, "bias")]);
-        let d = last_dim(&x);
-        let (y, mean, rstd) = layer_norm::forward(d, slice(&x), slice(&w), Some(slice(&b)), eps);
-        let rows = vec![mean.len()];
-        (
-            tensor(y, x.shape().to_vec()),
-            tensor(mean, rows.clone()),
-            tensor(rstd, rows),
-        )
-    }
-
-    fn layer_norm_backward(
-        x: FlexTensor,
-        weight: FlexTensor,
-        mean: FlexTensor,
-        rstd: FlexTensor,
-        grad: FlexTensor,
-    ) -> (FlexTensor, FlexTensor, FlexTensor) {
-        let (x, w, g) = contiguous3([(&x, "x"), (&weight, "weight"), (&grad, "grad")]);
-        let (mean, rstd) = (contiguous_f32(&mean, "mean"), contiguous_f32(&rstd, "rstd"));
-        let d = last_dim(&x);
-        let (dx, dw, db) = layer_norm::backward(
-            d,
-            slice(&x),
-            slice(&w),
-            slice(&mean),
-            slice(&rstd),
-            slice(&g),
-        );
-        (
-            tensor(dx, x.shape().to_vec()),
-            tensor(dw, vec![d]),
-            tensor(db, vec![d]),
+            tensor(dw, c.clone()),
+            tensor(db, c),
         )
     }
 
@@ -453,52 +407,23 @@ impl<B: Backend + FusedOps> Backward<B, 1> for SiluBackward {
 }
 
 #[derive(Debug)]
-struct GroupNormBackward;
+struct NormBackward;
 
-impl<B: Backend + FusedOps> Backward<B, 3> for GroupNormBackward {
-    /// `(x, weight, mean, rstd, groups)`.
+impl<B: Backend + FusedOps> Backward<B, 3> for NormBackward {
+    /// `(x, weight, mean, rstd, kind)`.
     type State = (
         FloatTensor<B>,
         FloatTensor<B>,
         FloatTensor<B>,
         FloatTensor<B>,
-        usize,
+        Norm,
     );
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
         let [node_x, node_w, node_b] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
-        let (x, w, mean, rstd, groups) = ops.state;
-        let (dx, dw, db) = B::group_norm_backward(x, w, mean, rstd, grad, groups);
-        if let Some(node) = node_x {
-            grads.register::<B>(node.id, dx);
-        }
-        if let Some(node) = node_w {
-            grads.register::<B>(node.id, dw);
-        }
-        if let Some(node) = node_b {
-            grads.register::<B>(node.id, db);
-        }
-    }
-}
-
-#[derive(Debug)]
-struct LayerNormBackward;
-
-impl<B: Backend + FusedOps> Backward<B, 3> for LayerNormBackward {
-    /// `(x, weight, mean, rstd)`.
-    type State = (
-        FloatTensor<B>,
-        FloatTensor<B>,
-        FloatTensor<B>,
-        FloatTensor<B>,
-    );
-
-    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_w, node_b] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x, w, mean, rstd) = ops.state;
-        let (dx, dw, db) = B::layer_norm_backward(x, w, mean, rstd, grad);
+        let (x, w, mean, rstd, kind) = ops.state;
+        let (dx, dw, db) = B::norm_backward(x, w, mean, rstd, grad, kind);
         if let Some(node) = node_x {
             grads.register::<B>(node.id, dx);
         }
@@ -512,10 +437,11 @@ impl<B: Backend + FusedOps> Backward<B, 3> for LayerNormBackward {
 }
 
 impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
-    fn layer_norm(
+    fn norm(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
+        kind: Norm,
         eps: f64,
     ) -> FloatTensor<Self> {
         let nodes = [x.node(), weight.node(), bias.node()];
@@ -524,107 +450,46 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
             weight.into_primitive(),
             bias.into_primitive(),
         );
-        match LayerNormBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
+        match NormBackward.prepare::<C>(nodes).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) = B::layer_norm_with_stats(x.clone(), w.clone(), b, eps);
-                prep.finish((x, w, mean, rstd), y)
+                let (y, mean, rstd) = B::norm_with_stats(x.clone(), w.clone(), b, kind, eps);
+                prep.finish((x, w, mean, rstd, kind), y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(<B as FusedOps>::layer_norm(x, w, b, eps)),
+            OpsKind::UnTracked(prep) => prep.finish(B::norm(x, w, b, kind, eps)),
         }
     }
 
-    fn layer_norm_with_stats(
+    fn norm_with_stats(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
+        kind: Norm,
         eps: f64,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        untracked::<B, C>(B::layer_norm_with_stats(
+        untracked::<B, C>(B::norm_with_stats(
             x.into_primitive(),
             weight.into_primitive(),
             bias.into_primitive(),
+            kind,
             eps,
         ))
     }
 
-    fn layer_norm_backward(
+    fn norm_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         mean: FloatTensor<Self>,
         rstd: FloatTensor<Self>,
         grad: FloatTensor<Self>,
+        kind: Norm,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        untracked::<B, C>(B::layer_norm_backward(
+        untracked::<B, C>(B::norm_backward(
             x.into_primitive(),
             weight.into_primitive(),
             mean.into_primitive(),
             rstd.into_primitive(),
             grad.into_primitive(),
-        ))
-    }
-
-    fn group_norm(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        groups: usize,
-        eps: f64,
-    ) -> FloatTensor<Self> {
-        let nodes = [x.node(), weight.node(), bias.node()];
-        let (x, w, b) = (
-            x.into_primitive(),
-            weight.into_primitive(),
-            bias.into_primitive(),
-        );
-        match GroupNormBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) =
-                    B::group_norm_with_stats(x.clone(), w.clone(), b, groups, eps);
-                prep.finish((x, w, mean, rstd, groups), y)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::group_norm(x, w, b, groups, eps)),
-        }
-    }
-
-    fn group_norm_with_stats(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        groups: usize,
-        eps: f64,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        untracked::<B, C>(B::group_norm_with_stats(
-            x.into_primitive(),
-            weight.into_primitive(),
-            bias.into_primitive(),
-            groups,
-            eps,
-        ))
-    }
-
-    fn group_norm_backward(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        mean: FloatTensor<Self>,
-        rstd: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        groups: usize,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        untracked::<B, C>(B::group_norm_backward(
-            x.into_primitive(),
-            weight.into_primitive(),
-            mean.into_primitive(),
-            rstd.into_primitive(),
-            grad.into_primitive(),
-            groups,
+            kind,
         ))
     }
 

@@ -167,13 +167,7 @@ fn dx_row((xr, gr, mean, rstd): Row, weight: &[f32], dxr: &mut [f32]) {
 mod tests {
     use super::*;
 
-    /// Test values in `[-1.5, 2.5)` (not centred, so the means are not zero).
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        crate::kernels::test_values(n, seed)
-            .into_iter()
-            .map(|v| v * 4.0 + 0.5)
-            .collect()
-    }
+    use crate::kernels::uncentred_test_values as values;
 
     /// The definition in f64: `(x − mean)/√(var + eps)·γ + β` per row.
     fn reference(d: usize, x: &[f32], w: &[f32], b: Option<&[f32]>, eps: f64) -> Vec<f64> {
@@ -216,40 +210,14 @@ mod tests {
             let dy = values(rows * d, 19 + d as u64);
             let (_, mean, rstd) = forward(d, &x, &w, Some(&b), 1e-5);
             let (dx, dw, db) = backward(d, &x, &w, &mean, &rstd, &dy);
-            let loss = |x: &[f32], w: &[f32], b: &[f32]| -> f64 {
-                reference(d, x, w, Some(b), 1e-5)
-                    .iter()
-                    .zip(&dy)
-                    .map(|(y, g)| y * *g as f64)
-                    .sum()
-            };
-            let h = 1e-3f32;
-            let check = |name: &str, got: &[f32], which: usize| {
-                for (k, g) in got.iter().enumerate() {
-                    let (mut xs, mut ws, mut bs) = (
-                        [x.clone(), x.clone()],
-                        [w.clone(), w.clone()],
-                        [b.clone(), b.clone()],
-                    );
-                    let target = match which {
-                        0 => &mut xs,
-                        1 => &mut ws,
-                        _ => &mut bs,
-                    };
-                    target[0][k] += h;
-                    target[1][k] -= h;
-                    // The step actually taken in f32 (the loss itself is evaluated in f64).
-                    let step = f64::from(target[0][k]) - f64::from(target[1][k]);
-                    let fd = (loss(&xs[0], &ws[0], &bs[0]) - loss(&xs[1], &ws[1], &bs[1])) / step;
-                    assert!(
-                        (*g as f64 - fd).abs() < 2e-3 * (1.0 + fd.abs()),
-                        "rows {rows}, d {d}: {name}[{k}]: {g} vs {fd}"
-                    );
-                }
-            };
-            check("dx", &dx, 0);
-            check("dweight", &dw, 1);
-            check("dbias", &db, 2);
+            crate::kernels::check_norm_gradients(
+                &format!("rows {rows}, d {d}"),
+                |x, w, b| reference(d, x, w, Some(b), 1e-5),
+                &dy,
+                [&x, &w, &b],
+                [&dx, &dw, &db],
+                1e-3,
+            );
         }
     }
 

@@ -87,59 +87,48 @@ pub trait FusedOps: Backend {
     /// `[‖x‖₂]` ([`adam::l2_norm`]), any shape.
     fn l2_norm(x: FloatTensor<Self>) -> FloatTensor<Self>;
 
-    /// GroupNorm ([`norm::forward`]) of `x [N, C, ...]` with `weight`, `bias [C]`.
-    fn group_norm(
+    /// A [`Norm`] of `x` with `weight` and `bias` (per channel for GroupNorm `[N, C, ...]`, per element of
+    /// the last dimension for LayerNorm `[..., d]`; zeros for a bias-free norm).
+    fn norm(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        groups: usize,
+        kind: Norm,
         eps: f64,
     ) -> FloatTensor<Self>;
 
-    /// [`FusedOps::group_norm`] and its statistics: `(y, mean, rstd)`, `[N·groups]` each.
-    fn group_norm_with_stats(
+    /// [`FusedOps::norm`] and its statistics: `(y, mean, rstd)`, one per group or row each.
+    fn norm_with_stats(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
-        groups: usize,
+        kind: Norm,
         eps: f64,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
 
-    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::group_norm`] ([`norm::backward`]).
-    fn group_norm_backward(
+    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::norm`] ([`norm::backward`],
+    /// [`layer_norm::backward`]).
+    fn norm_backward(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         mean: FloatTensor<Self>,
         rstd: FloatTensor<Self>,
         grad: FloatTensor<Self>,
+        kind: Norm,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+}
+
+/// The normalisations of [`FusedOps::norm`]: both are a mean and a biased variance over a contiguous run of
+/// values, then a per-channel affine map, and keep the input and two numbers per run for the backward pass.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Norm {
+    /// GroupNorm ([`norm`]) of `x [N, C, ...]`: statistics per `(n, group)`.
+    Group {
+        /// Groups (dividing `C`).
         groups: usize,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-
-    /// LayerNorm over the last dimension ([`layer_norm::forward`]) of `x [..., d]` with `weight` and
-    /// `bias [d]` (zeros for a bias-free norm).
-    fn layer_norm(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        eps: f64,
-    ) -> FloatTensor<Self>;
-
-    /// [`FusedOps::layer_norm`] and its statistics: `(y, mean, rstd)`, one per row each.
-    fn layer_norm_with_stats(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        bias: FloatTensor<Self>,
-        eps: f64,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
-
-    /// Gradients `(dx, dweight, dbias)` of [`FusedOps::layer_norm`] ([`layer_norm::backward`]).
-    fn layer_norm_backward(
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        mean: FloatTensor<Self>,
-        rstd: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>);
+    },
+    /// LayerNorm ([`layer_norm`]) over the last dimension: statistics per row.
+    Layer,
 }
 
 /// True when the fused kernels can run on `device` for `dtype` (flex CPU, f32).
@@ -206,11 +195,11 @@ pub fn group_norm<const D: usize>(
     groups: usize,
     eps: f64,
 ) -> Tensor<D> {
-    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::group_norm(
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::norm(
         x.into_dispatch(),
         weight.into_dispatch(),
         bias.into_dispatch(),
-        groups,
+        Norm::Group { groups },
         eps,
     ))
 }
@@ -226,10 +215,11 @@ pub fn layer_norm<const D: usize>(
 ) -> Tensor<D> {
     // A bias-free norm adds zeros: a constant, so autodiff computes no gradient for it.
     let bias = bias.unwrap_or_else(|| weight.zeros_like());
-    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::layer_norm(
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::norm(
         x.into_dispatch(),
         weight.into_dispatch(),
         bias.into_dispatch(),
+        Norm::Layer,
         eps,
     ))
 }
@@ -283,6 +273,52 @@ pub(crate) fn test_values(n: usize, seed: u64) -> Vec<f32> {
             ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
         })
         .collect()
+}
+
+/// [`test_values`] spread to `[-1.5, 2.5)`: not centred, so a norm's means are not zero.
+#[cfg(test)]
+pub(crate) fn uncentred_test_values(n: usize, seed: u64) -> Vec<f32> {
+    test_values(n, seed)
+        .into_iter()
+        .map(|v| v * 4.0 + 0.5)
+        .collect()
+}
+
+/// Checks a norm's gradients `grads = (dx, dweight, dbias)` for the output gradient `dy` against central
+/// differences of `⟨dy, reference(x, w, b)⟩` (the norm's definition, in f64) with step `h`: each within
+/// `2e-3·(1 + |fd|)`. `what` names the case in a failure.
+#[cfg(test)]
+pub(crate) fn check_norm_gradients(
+    what: &str,
+    reference: impl Fn(&[f32], &[f32], &[f32]) -> Vec<f64>,
+    dy: &[f32],
+    inputs: [&[f32]; 3],
+    grads: [&[f32]; 3],
+    h: f32,
+) {
+    let loss = |x: &[f32], w: &[f32], b: &[f32]| -> f64 {
+        reference(x, w, b)
+            .iter()
+            .zip(dy)
+            .map(|(y, g)| y * f64::from(*g))
+            .sum()
+    };
+    for (which, (name, got)) in ["dx", "dweight", "dbias"].iter().zip(grads).enumerate() {
+        for (k, g) in got.iter().enumerate() {
+            let mut plus = inputs.map(<[f32]>::to_vec);
+            let mut minus = plus.clone();
+            plus[which][k] += h;
+            minus[which][k] -= h;
+            // The step actually taken in f32 (the loss itself is evaluated in f64).
+            let step = f64::from(plus[which][k]) - f64::from(minus[which][k]);
+            let fd =
+                (loss(&plus[0], &plus[1], &plus[2]) - loss(&minus[0], &minus[1], &minus[2])) / step;
+            assert!(
+                (f64::from(*g) - fd).abs() < 2e-3 * (1.0 + fd.abs()),
+                "{what} {name}[{k}]: {g} vs {fd}"
+            );
+        }
+    }
 }
 
 #[cfg(test)]

@@ -190,13 +190,7 @@ pub fn backward(
 mod tests {
     use super::*;
 
-    /// Test values in `[-1.5, 2.5)` (not centred, so the means are not zero).
-    fn lcg(n: usize, seed: u64) -> Vec<f32> {
-        crate::kernels::test_values(n, seed)
-            .into_iter()
-            .map(|v| v * 4.0 + 0.5)
-            .collect()
-    }
+    use crate::kernels::uncentred_test_values as lcg;
 
     /// The definition in f64: normalise each (n, g) block, then γ and β.
     fn reference(sh: &NormShape, x: &[f32], w: &[f32], b: &[f32], eps: f64) -> Vec<f64> {
@@ -292,39 +286,14 @@ mod tests {
             let dy = lcg(sh.len(), 19 + t as u64);
             let (_, mean, rstd) = forward(sh, &x, &w, &b, 1e-5);
             let (dx, dw, db) = backward(sh, &x, &w, &mean, &rstd, &dy);
-            let loss = |x: &[f32], w: &[f32], b: &[f32]| -> f64 {
-                reference(sh, x, w, b, 1e-5)
-                    .iter()
-                    .zip(&dy)
-                    .map(|(y, g)| y * *g as f64)
-                    .sum()
-            };
-            let h = 1e-4f32;
-            let check = |name: &str, got: &[f32], which: usize| {
-                for (k, g) in got.iter().enumerate() {
-                    let (mut xp, mut wp, mut bp) = (x.clone(), w.clone(), b.clone());
-                    let (mut xm, mut wm, mut bm) = (x.clone(), w.clone(), b.clone());
-                    match which {
-                        0 => (xp[k], xm[k]) = (x[k] + h, x[k] - h),
-                        1 => (wp[k], wm[k]) = (w[k] + h, w[k] - h),
-                        _ => (bp[k], bm[k]) = (b[k] + h, b[k] - h),
-                    }
-                    // The step actually taken in f32 (the loss itself is evaluated in f64).
-                    let step = match which {
-                        0 => xp[k] as f64 - xm[k] as f64,
-                        1 => wp[k] as f64 - wm[k] as f64,
-                        _ => bp[k] as f64 - bm[k] as f64,
-                    };
-                    let fd = (loss(&xp, &wp, &bp) - loss(&xm, &wm, &bm)) / step;
-                    assert!(
-                        (*g as f64 - fd).abs() < 2e-3 * (1.0 + fd.abs()),
-                        "{sh:?} {name}[{k}]: {g} vs {fd}"
-                    );
-                }
-            };
-            check("dx", &dx, 0);
-            check("dweight", &dw, 1);
-            check("dbias", &db, 2);
+            crate::kernels::check_norm_gradients(
+                &format!("{sh:?}"),
+                |x, w, b| reference(sh, x, w, b, 1e-5),
+                &dy,
+                [&x, &w, &b],
+                [&dx, &dw, &db],
+                1e-4,
+            );
         }
     }
 }
