@@ -476,7 +476,7 @@ fn an_old_run_folder_moved_to_another_machine_resumes_evaluates_and_finetunes() 
 
     // Resumed at one thread from step 4 to the end: the old code's losses and gradient norms, to a relative
     // 1e-5. Another data order, noise draw or optimizer state would move them by far more; kernels that round
-    // differently in f32's last bit (the fused LayerNorm, the k = 1 convs as matmuls) move them by about 1e-7.
+    // differently in f32's last bit (the fused LayerNorm, the k = 1 convs on the conv kernels) move them by about 1e-7.
     let mut a = resume_args(&old, &[]);
     a.extend(here.iter().cloned());
     let o = cmd("avdc-train", &a)

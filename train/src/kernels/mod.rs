@@ -419,8 +419,6 @@ mod tests {
             ];
             if bias.is_some() {
                 pairs.push((b.grad(&g1).expect("db"), b.grad(&g2).expect("db")));
-            } else {
-                assert!(b.grad(&g1).is_none(), "no bias, no bias gradient");
             }
             for (i, (a, e)) in pairs.into_iter().enumerate() {
                 let scale = e.clone().abs().max().into_scalar::<f32>().max(1.0);

@@ -171,14 +171,23 @@ impl LayerNorm {
         }
     }
 
-    /// `[..., dim]` → same shape. On flex the fused kernel of [`crate::kernels::layer_norm`], burn's
-    /// `layer_norm` elsewhere.
+    /// `[..., dim]` → same shape.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        if crate::kernels::is_supported(&x.device(), x.dtype()) {
-            return crate::kernels::layer_norm(x, self.weight.val(), Some(self.bias.val()), 1e-5);
-        }
-        layer_norm(x, self.weight.val(), Some(self.bias.val()), 1e-5)
+        normalize_last_dim(x, self.weight.val(), Some(self.bias.val()))
     }
+}
+
+/// LayerNorm over the last dimension with eps 1e-5, both LayerNorm kinds' arithmetic: on flex the fused
+/// kernel of [`crate::kernels::layer_norm`], burn's `layer_norm` elsewhere.
+fn normalize_last_dim<const D: usize>(
+    x: Tensor<D>,
+    weight: Tensor<1>,
+    bias: Option<Tensor<1>>,
+) -> Tensor<D> {
+    if crate::kernels::is_supported(&x.device(), x.dtype()) {
+        return crate::kernels::layer_norm(x, weight, bias, 1e-5);
+    }
+    layer_norm(x, weight, bias, 1e-5)
 }
 
 /// imagen-pytorch's bias-free `LayerNorm` (imagen.py:198-211): `(x − mean)·rsqrt(var + 1e-5)·g`,
@@ -197,12 +206,9 @@ impl LayerNormNoBias {
         }
     }
 
-    /// `[..., dim]` → same shape (the fused kernel on flex, as [`LayerNorm`]).
+    /// `[..., dim]` → same shape.
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        if crate::kernels::is_supported(&x.device(), x.dtype()) {
-            return crate::kernels::layer_norm(x, self.g.val(), None, 1e-5);
-        }
-        layer_norm(x, self.g.val(), None, 1e-5)
+        normalize_last_dim(x, self.g.val(), None)
     }
 }
 
