@@ -49,7 +49,7 @@ const PAR_CHUNK: usize = 1 << 15;
 
 /// `y = x·σ(x)`, `σ(x) = 1/(1 + e^−x)`.
 pub fn silu_forward(x: &[f32]) -> Vec<f32> {
-    let mut out = vec![0.0f32; x.len()];
+    let mut out = super::zeroed(x.len());
     let run = |out: &mut [f32], x: &[f32]| {
         wide(
             #[inline(always)]
@@ -74,7 +74,7 @@ pub fn silu_forward(x: &[f32]) -> Vec<f32> {
 /// `dx = dy·σ(x)·(1 + x·(1 − σ(x)))`.
 pub fn silu_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
     assert_eq!(x.len(), dy.len(), "silu backward: gradient length");
-    let mut out = vec![0.0f32; x.len()];
+    let mut out = super::zeroed(x.len());
     let run = |out: &mut [f32], x: &[f32], dy: &[f32]| {
         wide(
             #[inline(always)]

@@ -108,7 +108,7 @@ impl Scratch {
                 }
                 buf
             }
-            None => vec![0.0f32; len],
+            None => super::zeroed(len),
         };
         Scratch(buf)
     }
@@ -715,7 +715,7 @@ pub fn spatial_forward_with(
     if !sh.is_pointwise() && item_parallel(sh.b * block_list.len()) {
         return spatial_forward_items(sh, x, w, bias, &block_list);
     }
-    let mut out = vec![0.0f32; sh.out_len()];
+    let mut out = super::zeroed(sh.out_len());
     let mut cols = block_scratch(sh, rows, &block_list);
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     for bi in 0..sh.b {
@@ -882,7 +882,7 @@ pub fn spatial_backward_with(
     let (n, rows, wo) = (sh.n_out(), sh.rows(), sh.wo());
     let x_per_b = sh.ci * sh.f * sh.h * sh.w;
     let mut dwt = vec![0.0f32; rows * sh.co];
-    let mut dx = need_dx.then(|| vec![0.0f32; sh.x_len()]);
+    let mut dx = need_dx.then(|| super::zeroed(sh.x_len()));
     let im2 = !sh.is_pointwise();
     let block_list = blocks(sh, rows, sh.co, bl);
     // The stride-2 convs' dx is a scatter-add (col2im) whose blocks overlap: those stay serial.
@@ -1116,7 +1116,7 @@ pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) 
     assert_eq!(x.len(), sh.len(), "temporal conv: input length");
     assert_eq!(w.len(), sh.c * sh.c * sh.kt, "temporal conv: weight length");
     let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
-    let mut out = vec![0.0f32; sh.len()];
+    let mut out = super::zeroed(sh.len());
     // The bias first (the taps accumulate onto it), row by row on the pool's threads: on one thread this
     // pass and its page faults took a tenth of the temporal conv while the other threads waited.
     let fill = |(j, row): (usize, &mut [f32])| row.fill(bias[j % c]);
@@ -1331,7 +1331,7 @@ pub fn temporal_backward(
     );
     let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
     let db = bias_grad(dy, sh.b, c, fp);
-    let mut dx = need_dx.then(|| vec![0.0f32; sh.len()]);
+    let mut dx = need_dx.then(|| super::zeroed(sh.len()));
     let dw_split = temporal_dw_split(sh);
     let mut dw = match dw_split {
         Some(parts) => temporal_dw_parts(sh, x, dy, parts),

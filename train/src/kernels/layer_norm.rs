@@ -67,7 +67,7 @@ pub fn forward(
             },
         )
     };
-    let mut y = vec![0.0f32; x.len()];
+    let mut y = super::zeroed(x.len());
     let mut stats = vec![(0.0f32, 0.0f32); rows];
     if x.len() >= PAR_MIN && rayon::current_num_threads() > 1 {
         y.par_chunks_mut(d)
@@ -105,7 +105,7 @@ pub fn backward(
     // dγ and dβ sum the rows in row order ([`column_sums`]); each row of dx is one thread's ([`dx_row`]).
     let rows_of = |r: usize| (&x[r * d..][..d], &dy[r * d..][..d], mean[r], rstd[r]);
     let (mut dw, mut db) = (vec![0.0f64; d], vec![0.0f64; d]);
-    let mut dx = vec![0.0f32; x.len()];
+    let mut dx = super::zeroed(x.len());
     if x.len() >= PAR_MIN && rayon::current_num_threads() > 1 {
         wide(
             #[inline(always)]

@@ -234,6 +234,32 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
     ))
 }
 
+/// A buffer of `len` zeros for a kernel's output, zeroed by the pool's threads when it has several.
+///
+/// Why: `vec![0.0; len]` zeroes on the calling thread before the kernel's parallel loop starts: calloc's
+/// `memset` over a reused block, or, for a fresh mapping, the page faults of that `memset`. In the Bridge
+/// forward at two threads, those serial passes (Winograd's and SiLU's outputs above all) were 2.7% of all
+/// samples, with the other thread idle. Here each thread zeroes (and faults in) its share. At one thread, and
+/// inside a replica's one-thread pool, it is `vec![0.0; len]` as before.
+pub(crate) fn zeroed(len: usize) -> Vec<f32> {
+    use rayon::prelude::*;
+    use std::mem::MaybeUninit;
+    // Below this (256 KiB) a fork costs more than the zeroing.
+    const SERIAL_BELOW: usize = 1 << 16;
+    let threads = rayon::current_num_threads();
+    if threads == 1 || len < SERIAL_BELOW {
+        return vec![0.0; len];
+    }
+    let mut v = Vec::<f32>::with_capacity(len);
+    let chunk = len.div_ceil(4 * threads).max(SERIAL_BELOW / 4);
+    v.spare_capacity_mut()[..len]
+        .par_chunks_mut(chunk)
+        .for_each(|c| c.fill(MaybeUninit::new(0.0)));
+    // SAFETY: the loop above wrote all `len` elements, and `len` is within the capacity.
+    unsafe { v.set_len(len) };
+    v
+}
+
 /// `f(i)` for `i` in `0..count`, in order; on the pool's threads when `worth_it` (the work is large enough to
 /// pay for a fork) and the pool has more than one. Each value is computed by one thread, so the result does
 /// not depend on the thread count.
@@ -325,6 +351,32 @@ pub(crate) fn check_norm_gradients(
 mod tests {
     use super::*;
     use burn::tensor::Distribution;
+
+    /// `zeroed` gives `len` zeros on every path: serial below its threshold or at one thread, split over the
+    /// threads above it (lengths that do not divide into the chunks included), into a reused block as well as
+    /// a fresh one.
+    #[test]
+    fn zeroed_buffers_are_all_zero_at_any_length_and_thread_count() {
+        for threads in [1, 2, 3] {
+            for len in [
+                0,
+                1,
+                1000,
+                (1 << 16) - 1,
+                1 << 16,
+                (1 << 16) * 3 + 17,
+                1 << 21,
+            ] {
+                on_threads(threads, || {
+                    // Dirty a block of the same size first, so the allocator may hand it out again.
+                    drop(vec![1.5f32; len]);
+                    let v = zeroed(len);
+                    assert_eq!(v.len(), len, "{threads} threads, {len}");
+                    assert!(v.iter().all(|&x| x == 0.0), "{threads} threads, {len}");
+                });
+            }
+        }
+    }
 
     /// The fused GroupNorm through autodiff equals the tensor-op GroupNorm in value and in the
     /// gradients of input, weight and bias, on a ResBlock-like 5-D and an attention-like 3-D input.

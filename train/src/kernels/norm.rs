@@ -97,7 +97,7 @@ pub fn forward(
         let var = centred_squares_f64(xg, mean) / d;
         (mean as f32, (1.0 / (var + eps).sqrt()) as f32)
     });
-    let mut y = vec![0.0f32; sh.len()];
+    let mut y = super::zeroed(sh.len());
     for_groups(sh, &mut y, |i, yg| {
         let (mean, rstd) = stats[i];
         let g = i % sh.groups;
@@ -156,7 +156,7 @@ pub fn backward(
         dweight[ch] = w as f32;
         dbias[ch] = b as f32;
     }
-    let mut dx = vec![0.0f32; sh.len()];
+    let mut dx = super::zeroed(sh.len());
     for_groups(sh, &mut dx, |i, dxg| {
         let (n, g) = (i / sh.groups, i % sh.groups);
         let (m, r) = (f64::from(mean[i]), f64::from(rstd[i]));

@@ -513,7 +513,7 @@ unsafe fn output_transform(
 /// output channel; each channel's `Ci` kernels are transformed together (one plane per kernel tap).
 fn weight_transform(tf: &Tiles, co: usize, ci: usize, w: &[f32]) -> Vec<f32> {
     let a = tf.a;
-    let mut u = vec![0.0f32; a * a * co * ci];
+    let mut u = crate::kernels::zeroed(a * a * co * ci);
     let up = SharedPtr(u.as_mut_ptr());
     for_each_index(co, |o| {
         // taps[k][c] = w[o][c][k]
@@ -625,8 +625,8 @@ pub fn forward(
     let mut v = super::Scratch::new(aa * sh.ci * widest);
     let mut mblk = super::Scratch::new(aa * sh.co * widest);
     let (x_per_b, y_per_b) = (sh.ci * grid.f * sh.h * sh.w, sh.co * grid.f * sh.h * sh.w);
-    // Zeroed (lazily, for a large buffer) so the tasks' plane views are of initialised memory.
-    let mut out = vec![0.0f32; sh.out_len()];
+    // Zeroed so the tasks' plane views are of initialised memory.
+    let mut out = crate::kernels::zeroed(sh.out_len());
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
         for &(t0, t1) in &block_list {
@@ -678,7 +678,7 @@ pub fn backward(
     let aa = tf.a * tf.a;
     let mut v = super::Scratch::new(aa * sh.ci * widest);
     let mut dm = super::Scratch::new(aa * sh.co * widest);
-    let mut du = vec![0.0f32; aa * sh.co * sh.ci];
+    let mut du = crate::kernels::zeroed(aa * sh.co * sh.ci);
     let (x_per_b, y_per_b) = (sh.ci * grid.f * sh.h * sh.w, sh.co * grid.f * sh.h * sh.w);
     for bi in 0..sh.b {
         let xb = &x[bi * x_per_b..][..x_per_b];
