@@ -97,6 +97,50 @@ pub fn silu_backward(x: &[f32], dy: &[f32]) -> Vec<f32> {
     out
 }
 
+/// The gradient of a softmax over rows of length `d` from its output `y`:
+/// `dx = y ⊙ (dy − Σ_row dy ⊙ y)`.
+///
+/// Why here: under autodiff, burn differentiates softmax as its five tensor ops (max, subtract, `exp`,
+/// sum, divide), each a pass of its own, and flex runs their `exp` on one thread: at two threads the
+/// attention's softmax was the largest serial part of the Bridge training step after the page faults.
+/// Rows are independent and each is done by one thread (the row sum in f64, in order), so the result is
+/// the same at any thread count.
+pub fn softmax_backward(y: &[f32], dy: &[f32], d: usize) -> Vec<f32> {
+    assert_eq!(y.len(), dy.len(), "softmax backward: gradient length");
+    assert!(
+        d > 0 && y.len().is_multiple_of(d),
+        "softmax backward: rows of {d}"
+    );
+    let mut out = super::zeroed(y.len());
+    let run = |out: &mut [f32], y: &[f32], dy: &[f32]| {
+        for ((o, y), g) in out
+            .chunks_exact_mut(d)
+            .zip(y.chunks_exact(d))
+            .zip(dy.chunks_exact(d))
+        {
+            let s = y
+                .iter()
+                .zip(g)
+                .map(|(&a, &b)| f64::from(a * b))
+                .sum::<f64>() as f32;
+            for ((o, &a), &b) in o.iter_mut().zip(y).zip(g) {
+                *o = a * (b - s);
+            }
+        }
+    };
+    // Whole rows per task, about PAR_CHUNK elements each.
+    let rows = (PAR_CHUNK / d).max(1) * d;
+    if rayon::current_num_threads() > 1 && y.len() >= 2 * rows {
+        use rayon::prelude::*;
+        out.par_chunks_mut(rows)
+            .zip(y.par_chunks(rows).zip(dy.par_chunks(rows)))
+            .for_each(|(o, (y, g))| run(o, y, g));
+    } else {
+        run(&mut out, y, dy);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -159,6 +159,21 @@ impl FusedOps for Flex {
         tensor(act::silu_backward(slice(&x), slice(&g)), x.shape().to_vec())
     }
 
+    fn softmax_last(x: FlexTensor) -> FlexTensor {
+        // flex's own fused softmax (row-parallel), the one burn's `softmax` runs on untracked flex tensors.
+        let last = x.shape().num_dims() - 1;
+        burn_flex::ops::activation::softmax(x, last)
+    }
+
+    fn softmax_last_backward(y: FlexTensor, grad: FlexTensor) -> FlexTensor {
+        let (y, g) = (contiguous_f32(&y, "y"), contiguous_f32(&grad, "grad"));
+        let d = y.shape().to_vec().last().copied().unwrap_or(1).max(1);
+        tensor(
+            act::softmax_backward(slice(&y), slice(&g), d),
+            y.shape().to_vec(),
+        )
+    }
+
     fn adam_step(
         param: FlexTensor,
         grad: FlexTensor,
@@ -407,6 +422,22 @@ impl<B: Backend + FusedOps> Backward<B, 1> for SiluBackward {
 }
 
 #[derive(Debug)]
+struct SoftmaxBackward;
+
+impl<B: Backend + FusedOps> Backward<B, 1> for SoftmaxBackward {
+    /// The softmax's output.
+    type State = FloatTensor<B>;
+
+    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        if let Some(node) = node_x {
+            grads.register::<B>(node.id, B::softmax_last_backward(ops.state, grad));
+        }
+    }
+}
+
+#[derive(Debug)]
 struct NormBackward;
 
 impl<B: Backend + FusedOps> Backward<B, 3> for NormBackward {
@@ -527,6 +558,29 @@ impl<B: Backend + FusedOps, C: CheckpointStrategy> FusedOps for Autodiff<B, C> {
 
     fn silu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
         Autodiff::<B, C>::from_inner(B::silu_backward(x.into_primitive(), grad.into_primitive()))
+    }
+
+    fn softmax_last(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        let nodes = [x.node()];
+        let x = x.into_primitive();
+        match SoftmaxBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let out = B::softmax_last(x);
+                prep.finish(out.clone(), out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(B::softmax_last(x)),
+        }
+    }
+
+    fn softmax_last_backward(y: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self> {
+        Autodiff::<B, C>::from_inner(B::softmax_last_backward(
+            y.into_primitive(),
+            grad.into_primitive(),
+        ))
     }
 
     fn spatial_conv(

@@ -10,8 +10,8 @@
 //! autodiff so gradients flow as for any burn op.
 //! GroupNorm ([`norm`]: seven tensor-op passes and two kept intermediates per norm) and the
 //! optimizer step ([`adam`]: about ten passes and four copies per parameter) are fused for the
-//! same reason, and so is LayerNorm ([`layer_norm`], seven ops under autodiff in burn); the trait keeps its
-//! first name.
+//! same reason, and so are LayerNorm ([`layer_norm`], seven ops under autodiff in burn) and the softmax's
+//! backward ([`act::softmax_backward`], five differentiated ops in burn); the trait keeps its first name.
 //!
 //! Only the flex CPU backend (and autodiff over it) implements the extension; on every other
 //! device (Vulkan, wgpu, CUDA) [`is_supported`] is false and the callers (`model::conv`,
@@ -29,8 +29,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, backend_extension};
 use burn::tensor::{DType, Device, Tensor};
 
-/// The fused kernels of the CPU path: the factorized convs, SiLU, GroupNorm, the Adam step and the gradient
-/// norm. Shapes as in [`cpu`]; `stride` is the spatial stride.
+/// The fused kernels of the CPU path: the factorized convs, SiLU, the norms, the softmax, the Adam step and
+/// the gradient norm. Shapes as in [`cpu`]; `stride` is the spatial stride.
 #[backend_extension(Flex, Autodiff)]
 pub trait FusedOps: Backend {
     /// Per-frame k×k conv: `x [B, Ci, F, H, W]`, `weight [Co, Ci, k, k]`, `bias [Co]`.
@@ -72,6 +72,13 @@ pub trait FusedOps: Backend {
 
     /// Gradient of [`FusedOps::silu`] at `x` for the output gradient `grad`.
     fn silu_backward(x: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// Softmax over the last dimension, any shape.
+    fn softmax_last(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// Gradient of [`FusedOps::softmax_last`] from its output `y` for the output gradient `grad`
+    /// ([`act::softmax_backward`]).
+    fn softmax_last_backward(y: FloatTensor<Self>, grad: FloatTensor<Self>) -> FloatTensor<Self>;
 
     /// One Adam step ([`adam::step`]) on flat tensors of one length (`grad`: any shape of that
     /// many elements): `(param, exp_avg, exp_avg_sq)` after the step. Updates in place where a
@@ -150,6 +157,14 @@ pub fn spatial_conv(x: Tensor<5>, weight: Tensor<4>, bias: Tensor<1>, stride: us
 /// SiLU `x·σ(x)` with a vectorised exp ([`act`]). Only where [`is_supported`].
 pub fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::silu(
+        x.into_dispatch(),
+    ))
+}
+
+/// [`FusedOps::softmax_last`]: softmax over the last dimension, differentiated by one fused pass
+/// ([`act::softmax_backward`]) instead of burn's five ops. Only where [`is_supported`].
+pub fn softmax_last<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    Tensor::from_dispatch(<burn::backend::Dispatch as FusedOps>::softmax_last(
         x.into_dispatch(),
     ))
 }
@@ -499,5 +514,53 @@ mod tests {
         let g2 = x.grad(&(theirs * w).sum().backward()).expect("grad");
         let d = (g1 - g2).abs().max().into_scalar::<f32>();
         assert!(d < 1e-5, "gradient {d}");
+    }
+
+    /// The fused softmax through autodiff equals burn's `softmax` (its five differentiated ops) in value and
+    /// gradient: on attention-like rows (192 keys, logits up to ±12) and rows of one.
+    #[test]
+    fn softmax_kernel_matches_burn_softmax_with_gradients() {
+        let device = Device::flex().autodiff();
+        device.seed(3);
+        for shape in [[3, 40, 192], [2, 5, 1]] {
+            let x =
+                Tensor::<3>::random(shape, Distribution::Normal(0.0, 4.0), &device).require_grad();
+            let w = Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+            let ours = softmax_last(x.clone());
+            let theirs = burn::tensor::activation::softmax(x.clone(), 2);
+            let d = (ours.clone() - theirs.clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(d < 1e-6, "{shape:?}: forward {d}");
+            let g1 = x.grad(&(ours * w.clone()).sum().backward()).expect("grad");
+            let g2 = x.grad(&(theirs * w).sum().backward()).expect("grad");
+            let scale = g2.clone().abs().max().into_scalar::<f32>().max(1e-3);
+            let d = (g1 - g2).abs().max().into_scalar::<f32>();
+            assert!(
+                d < 1e-5 * scale,
+                "{shape:?}: gradient {d} (largest {scale})"
+            );
+        }
+    }
+
+    /// The softmax backward kernel splits whole rows over threads: the same bits at 1, 2 and 3 threads,
+    /// on a length that does not divide into its chunks.
+    #[test]
+    fn softmax_backward_is_the_same_bits_at_any_thread_count() {
+        let d = 192;
+        let rows = 2 * (1 << 15) / d + 37;
+        let y: Vec<f32> = test_values(rows * d, 5).iter().map(|v| v + 0.5).collect();
+        let dy = test_values(rows * d, 6);
+        let one = on_threads(1, || act::softmax_backward(&y, &dy, d));
+        for threads in [2, 3] {
+            let many = on_threads(threads, || act::softmax_backward(&y, &dy, d));
+            assert!(
+                one.iter()
+                    .zip(&many)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{threads} threads"
+            );
+        }
     }
 }

@@ -15,10 +15,9 @@
 
 use burn::module::Module;
 use burn::tensor::Tensor;
-use burn::tensor::activation::softmax;
 
 use super::init::ParamInit;
-use super::layers::{Conv1d, GroupNorm};
+use super::layers::{Conv1d, GroupNorm, softmax_last_dim};
 
 /// Per-frame spatial multi-head self-attention with a residual connection.
 #[derive(Module, Debug)]
@@ -64,7 +63,7 @@ impl AttentionBlock {
         let k = qkv.clone().narrow(1, ch, ch).mul_scalar(scale);
         let v = qkv.narrow(1, 2 * ch, ch);
         // weight[n, t, s] = Σ_c q[n, c, t]·k[n, c, s]; softmax over s (the keys).
-        let weight = softmax(q.swap_dims(1, 2).matmul(k), 2);
+        let weight = softmax_last_dim(q.swap_dims(1, 2).matmul(k));
         // a[n, c, t] = Σ_s weight[n, t, s]·v[n, c, s].
         let a = v.matmul(weight.swap_dims(1, 2)).reshape([b * f, c, len]);
 

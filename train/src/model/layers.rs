@@ -233,6 +233,15 @@ impl Embedding {
     }
 }
 
+/// Softmax over the last dimension (the attention weights over keys): flex's fused softmax with the
+/// fused backward of [`crate::kernels::softmax_last`] on flex, burn's `softmax` elsewhere.
+pub fn softmax_last_dim<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if crate::kernels::is_supported(&x.device(), x.dtype()) {
+        return crate::kernels::softmax_last(x);
+    }
+    burn::tensor::activation::softmax(x, D - 1)
+}
+
 /// The `nn.SiLU()` slot of a `Sequential` (no parameters).
 #[derive(Module, Debug, Default)]
 pub struct Silu;

@@ -20,11 +20,10 @@
 
 use burn::module::{Module, Param};
 use burn::tensor::Tensor;
-use burn::tensor::activation::softmax;
 
 use super::config::PerceiverConfig;
 use super::init::ParamInit;
-use super::layers::{Embedding, Gelu, LayerNorm, LayerNormNoBias, Linear};
+use super::layers::{Embedding, Gelu, LayerNorm, LayerNormNoBias, Linear, softmax_last_dim};
 
 /// imagen `PerceiverAttention(dim, dim_head, heads, scale=8)`.
 #[derive(Module, Debug)]
@@ -89,7 +88,7 @@ impl PerceiverAttention {
         let v = split(v, m);
 
         let sim = q.matmul(k.swap_dims(2, 3)).mul_scalar(self.scale);
-        let out = softmax(sim, 3).matmul(v); // [B, h, N, d]
+        let out = softmax_last_dim(sim).matmul(v); // [B, h, N, d]
         let out = out.swap_dims(1, 2).reshape([b, n, inner]);
         let (proj, norm) = &self.to_out;
         norm.forward(proj.forward(out))
