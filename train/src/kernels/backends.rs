@@ -167,11 +167,9 @@ impl FusedOps for Flex {
 
     fn softmax_last_backward(y: FlexTensor, grad: FlexTensor) -> FlexTensor {
         let (y, g) = (contiguous_f32(&y, "y"), contiguous_f32(&grad, "grad"));
-        let d = y.shape().to_vec().last().copied().unwrap_or(1).max(1);
-        tensor(
-            act::softmax_backward(slice(&y), slice(&g), d),
-            y.shape().to_vec(),
-        )
+        let shape = y.shape().to_vec();
+        let d = shape.last().copied().unwrap_or(1).max(1);
+        tensor(act::softmax_backward(slice(&y), slice(&g), d), shape)
     }
 
     fn adam_step(

@@ -1116,16 +1116,9 @@ pub fn temporal_forward(sh: &TemporalShape, x: &[f32], w: &[f32], bias: &[f32]) 
     assert_eq!(x.len(), sh.len(), "temporal conv: input length");
     assert_eq!(w.len(), sh.c * sh.c * sh.kt, "temporal conv: weight length");
     let (c, fp, kt) = (sh.c, sh.f * sh.p, sh.kt);
-    let mut out = super::zeroed(sh.len());
     // The bias first (the taps accumulate onto it), row by row on the pool's threads: on one thread this
     // pass and its page faults took a tenth of the temporal conv while the other threads waited.
-    let fill = |(j, row): (usize, &mut [f32])| row.fill(bias[j % c]);
-    if rayon::current_num_threads() > 1 && out.len() >= PAR_ELEMENTS {
-        use rayon::prelude::*;
-        out.par_chunks_mut(fp.max(1)).enumerate().for_each(fill);
-    } else {
-        out.chunks_mut(fp.max(1)).enumerate().for_each(fill);
-    }
+    let mut out = super::filled_rows(sh.len(), fp, |j| bias[j % c]);
     // out_b[:, f0..f0+len] += W_t [C, C] · x_b[:, g0..g0+len]
     let w_t = |t: usize| Mat {
         ptr: w[t..].as_ptr(),

@@ -249,6 +249,9 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
     ))
 }
 
+/// Below this many floats (256 KiB) a buffer is filled on the calling thread: a fork costs more.
+const FILL_SERIAL_BELOW: usize = 1 << 16;
+
 /// A buffer of `len` zeros for a kernel's output, zeroed by the pool's threads when it has several.
 ///
 /// Why: `vec![0.0; len]` zeroes on the calling thread before the kernel's parallel loop starts: calloc's
@@ -257,19 +260,34 @@ pub fn temporal_conv(x: Tensor<5>, weight: Tensor<3>, bias: Tensor<1>) -> Tensor
 /// samples, with the other thread idle. Here each thread zeroes (and faults in) its share. At one thread, and
 /// inside a replica's one-thread pool, it is `vec![0.0; len]` as before.
 pub(crate) fn zeroed(len: usize) -> Vec<f32> {
-    use rayon::prelude::*;
-    use std::mem::MaybeUninit;
-    // Below this (256 KiB) a fork costs more than the zeroing.
-    const SERIAL_BELOW: usize = 1 << 16;
     let threads = rayon::current_num_threads();
-    if threads == 1 || len < SERIAL_BELOW {
+    if threads == 1 || len < FILL_SERIAL_BELOW {
         return vec![0.0; len];
     }
+    filled_rows(
+        len,
+        len.div_ceil(4 * threads).max(FILL_SERIAL_BELOW / 4),
+        |_| 0.0,
+    )
+}
+
+/// `len` floats in rows of `row` (the last may be shorter), row `j` all `value(j)`, each written once: on the
+/// pool's threads when it has several and the buffer is large ([`zeroed`]'s reason), without zeroing first.
+pub(crate) fn filled_rows(
+    len: usize,
+    row: usize,
+    value: impl Fn(usize) -> f32 + Sync + Send,
+) -> Vec<f32> {
+    use rayon::prelude::*;
+    use std::mem::MaybeUninit;
     let mut v = Vec::<f32>::with_capacity(len);
-    let chunk = len.div_ceil(4 * threads).max(SERIAL_BELOW / 4);
-    v.spare_capacity_mut()[..len]
-        .par_chunks_mut(chunk)
-        .for_each(|c| c.fill(MaybeUninit::new(0.0)));
+    let fill = |(j, r): (usize, &mut [MaybeUninit<f32>])| r.fill(MaybeUninit::new(value(j)));
+    let buf = &mut v.spare_capacity_mut()[..len];
+    if rayon::current_num_threads() > 1 && len >= FILL_SERIAL_BELOW {
+        buf.par_chunks_mut(row.max(1)).enumerate().for_each(fill);
+    } else {
+        buf.chunks_mut(row.max(1)).enumerate().for_each(fill);
+    }
     // SAFETY: the loop above wrote all `len` elements, and `len` is within the capacity.
     unsafe { v.set_len(len) };
     v
@@ -389,6 +407,24 @@ mod tests {
                     assert_eq!(v.len(), len, "{threads} threads, {len}");
                     assert!(v.iter().all(|&x| x == 0.0), "{threads} threads, {len}");
                 });
+            }
+        }
+    }
+
+    /// `filled_rows` gives row `j` the value `j`'s, the last row short, below and above the parallel threshold.
+    #[test]
+    fn filled_rows_hold_each_rows_value_at_any_thread_count() {
+        for threads in [1, 2, 3] {
+            for (len, row) in [(10, 4), ((1 << 16) * 2 + 5, 1000)] {
+                let v = on_threads(threads, || filled_rows(len, row, |j| j as f32 + 0.5));
+                assert_eq!(v.len(), len);
+                for (i, x) in v.iter().enumerate() {
+                    assert_eq!(
+                        *x,
+                        (i / row) as f32 + 0.5,
+                        "{threads} threads, {len}, element {i}"
+                    );
+                }
             }
         }
     }
